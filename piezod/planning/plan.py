@@ -1,0 +1,181 @@
+"""A planner's result: legs (one electrode sector each, start and end point) and how it ended.
+
+Legs are stored as numpy arrays, since plans reach 10⁵ legs and more; ``Plan.legs``
+gives them as frozen ``Leg`` objects for people and tests. Pure, no I/O.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from piezod.errors import PlanningError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+class PlanStatus(enum.StrEnum):
+    REACHED = "reached"  # the goal's normal was crossed
+    STUCK = "stuck"  # no sector can move the robot on without leaving the tube
+    LOOP = "loop"  # legs go on without progress along the curve, or the leg bound was hit
+
+
+class SelectionRule(enum.StrEnum):
+    """Which of the paper's selection rules chose a leg."""
+
+    CONDITIONS = "conditions"  # conditions 1-3: actuator's and function's direction, longest
+    KEEP_X = "keep-x"  # fallback: shortest that keeps the x-direction, y reversed
+    SHORTEST = "shortest"  # last resort: shortest of all candidates
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One straight leg driven by one sector: the i-th switching point."""
+
+    index: int  # i, 1-based
+    sector: int  # j, 1-based
+    start: tuple[float, float]
+    end: tuple[float, float]
+    length: float
+    rule: SelectionRule
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "i": self.index,
+            "sector": self.sector,
+            "start": list(self.start),
+            "end": list(self.end),
+            "length": self.length,
+        }
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """The method's parameters a plan was made with."""
+
+    method: str
+    epsilon: float
+    alpha_deg: float
+    sectors: int
+    step: float
+    start: str  # "lower", "upper", "curve" or "x,y"
+
+    def sector_angles_deg(self) -> tuple[float, ...]:
+        # eq. (4)-(5): γ_j = α + (360°/m)(j − 1)
+        return tuple((self.alpha_deg + 360.0 / self.sectors * j) % 360.0 for j in range(self.sectors))
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """Legs in order, with the status that ended planning and the reason for it."""
+
+    settings: PlanSettings
+    curve: str  # the curve's one-line description
+    status: PlanStatus
+    reason: str
+    sectors: IntArray  # (n,) 1-based sector per leg
+    starts: FloatArray  # (n, 2)
+    ends: FloatArray  # (n, 2)
+    rules: tuple[SelectionRule, ...]
+    warnings: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        n = len(self.sectors)
+        if self.starts.shape != (n, 2) or self.ends.shape != (n, 2) or len(self.rules) != n:
+            raise PlanningError("inconsistent plan: leg arrays differ in length")
+        if n and (self.sectors.min() < 1 or self.sectors.max() > self.settings.sectors):
+            raise PlanningError("inconsistent plan: a sector number is out of range")
+        if not (np.all(np.isfinite(self.starts)) and np.all(np.isfinite(self.ends))):
+            raise PlanningError("inconsistent plan: a leg has a non-finite point")
+        if n > 1:
+            gap = float(np.max(np.hypot(*(self.starts[1:] - self.ends[:-1]).T)))
+            if gap > 1e-9 * self.settings.epsilon:
+                raise PlanningError(f"inconsistent plan: legs are not connected (gap {gap:.3g})")
+        for array in (self.sectors, self.starts, self.ends):
+            array.flags.writeable = False
+
+    @property
+    def switching_points(self) -> int:
+        """n: every leg starts at one switching point."""
+        return len(self.sectors)
+
+    @cached_property
+    def lengths(self) -> FloatArray:
+        delta = self.ends - self.starts
+        lengths: FloatArray = np.hypot(delta[:, 0], delta[:, 1])
+        lengths.flags.writeable = False
+        return lengths
+
+    @property
+    def total_length(self) -> float:
+        return float(self.lengths.sum())
+
+    @property
+    def sector_sequence(self) -> tuple[int, ...]:
+        return tuple(int(j) for j in self.sectors)
+
+    @property
+    def start_point(self) -> tuple[float, float] | None:
+        return (float(self.starts[0, 0]), float(self.starts[0, 1])) if len(self.starts) else None
+
+    @property
+    def end_point(self) -> tuple[float, float] | None:
+        return (float(self.ends[-1, 0]), float(self.ends[-1, 1])) if len(self.ends) else None
+
+    def iter_legs(self) -> Iterator[Leg]:
+        for i in range(self.switching_points):
+            yield Leg(
+                index=i + 1,
+                sector=int(self.sectors[i]),
+                start=(float(self.starts[i, 0]), float(self.starts[i, 1])),
+                end=(float(self.ends[i, 0]), float(self.ends[i, 1])),
+                length=float(self.lengths[i]),
+                rule=self.rules[i],
+            )
+
+    @cached_property
+    def legs(self) -> tuple[Leg, ...]:
+        return tuple(self.iter_legs())
+
+    def path(self) -> FloatArray:
+        """The robot's path as a polyline: the start, then the end of every leg."""
+        if not len(self.starts):
+            return np.empty((0, 2))
+        return np.vstack((self.starts[:1], self.ends))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The plan in the JSON shape of ``piezod plan --json``."""
+        return {
+            "status": str(self.status),
+            "reason": self.reason,
+            "switching_points": self.switching_points,
+            "method": self.settings.method,
+            "epsilon": self.settings.epsilon,
+            "alpha_deg": self.settings.alpha_deg,
+            "sectors": self.settings.sectors,
+            "step": self.settings.step,
+            "start": self.settings.start,
+            "curve": self.curve,
+            "total_length": self.total_length,
+            "warnings": list(self.warnings),
+            "legs": [leg.to_dict() for leg in self.iter_legs()],
+        }
+
+
+def direction_sign(component: float, tolerance: float = 1e-9) -> int:
+    """The paper's ±1 direction of a unit-vector component, with ``0`` counted as +1.
+
+    Eqs. (6), (7), (11), (12), (16), (17) all give +1 to a zero difference; a tolerance
+    keeps round-off (cos 270° = -1.8e-16) from flipping that.
+    """
+    if math.isnan(component):
+        raise PlanningError("direction of a NaN component")
+    return 1 if component >= -tolerance else -1

@@ -1,0 +1,116 @@
+"""The `piezod` command as a user runs it: a real process, its output and exit status."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from piezod.planning.curves import FunctionCurve
+from piezod.planning.tube import check_path
+
+
+def piezod(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "piezod.cli", *args], capture_output=True, text=True, timeout=120, cwd=cwd
+    )
+
+
+def test_plan_json_has_the_documented_shape() -> None:
+    result = piezod("plan", "--expr", "sin(x)", "--x-start", str(-math.pi), "--x-end", str(math.pi),
+                    "--epsilon", "0.1", "--alpha", "45", "--json")  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    document = json.loads(result.stdout)
+    assert document["status"] == "reached"
+    assert document["switching_points"] == 38 == len(document["legs"])
+    first = document["legs"][0]
+    assert set(first) == {"i", "sector", "start", "end", "length"}
+    assert first["i"] == 1 and first["sector"] == 1
+    assert document["unit"] == "um"
+    starts = np.array([leg["start"] for leg in document["legs"]])
+    ends = np.array([leg["end"] for leg in document["legs"]])
+    assert check_path(FunctionCurve("sin(x)", -math.pi, math.pi), starts, ends, 0.1).inside()
+
+
+def test_plan_table_and_plot(tmp_path: Path) -> None:
+    plot = tmp_path / "plan.svg"
+    result = piezod("plan", "--expr", "x**2", "--x-start", "-1.65", "--x-end", "1.5", "--alpha", "90",
+                    "--plot", str(plot))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "switching points n = 36" in result.stdout
+    assert "status: reached" in result.stdout
+    assert result.stdout.count("\n") > 36
+    assert plot.read_text().lstrip().startswith("<?xml")
+
+
+def test_parametric_and_points(tmp_path: Path) -> None:
+    result = piezod("plan", "--x-expr", "cos(t)", "--y-expr", "sin(t)", "--t-start", "0", "--t-end", "3",
+                    "--epsilon", "0.05", "--sectors", "6", "--summary", "--unit", "mm")  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "status: reached" in result.stdout and "mm" in result.stdout
+    points = tmp_path / "w.csv"
+    points.write_text("x,y\n# a comment\n0,0\n1,0.5\n\n2,0\n3,1\n")
+    result = piezod("plan", "--points", str(points), "--alpha", "30", "--json")
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["status"] == "reached"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--expr", "sqrt(x)", "--x-start", "-1", "--x-end", "1"], "sqrt(x) is undefined at x = -1"),
+        (["--expr", "foo(x)", "--x-start", "0", "--x-end", "1"], "unknown function 'foo'"),
+        (["--expr", "x"], "--expr needs --x-start, --x-end"),
+        (["--x-expr", "t", "--t-start", "0", "--t-end", "1"], "needs --y-expr"),
+        (["--expr", "x", "--points", "p.csv", "--x-start", "0", "--x-end", "1"], "exactly one curve"),
+        ([], "exactly one curve"),
+        (["--expr", "x", "--x-start", "0", "--x-end", "1", "--epsilon", "0"], "epsilon must be > 0"),
+        (["--expr", "x", "--x-start", "0", "--x-end", "1", "--sectors", "20"], "sectors must be from 2 to 12"),
+        (["--expr", "x", "--x-start", "0", "--x-end", "1", "--start", "side"], "--start must be"),
+        (["--expr", "x", "--x-start", "0", "--x-end", "1", "--start", "5,5"], "outside the tube"),
+        (["--expr", "x", "--x-start", "0", "--x-end", "1", "--plot", "out.gif"], "plot file must end in"),
+        (["--points", "does-not-exist.csv"], "cannot read waypoints"),
+        (["--expr", "abs(x)", "--x-start", "-1", "--x-end", "1"], "not continuous near x = 0"),
+    ],
+)
+def test_errors_are_one_line_and_exit_2(tmp_path: Path, args: list[str], message: str) -> None:
+    result = piezod("plan", *args, cwd=tmp_path)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().count("\n") == 0
+
+
+def test_bad_csv_lines_are_named(tmp_path: Path) -> None:
+    points = tmp_path / "bad.csv"
+    points.write_text("0,0\n1,oops\n")
+    result = piezod("plan", "--points", str(points))
+    assert result.returncode == 2
+    assert "line 2: not a number" in result.stderr
+
+
+@pytest.mark.parametrize(
+    "command", [[], ["plan"], ["paper"], ["paper", "table1"], ["paper", "fig4"], ["paper", "fig5"]]
+)
+def test_every_subcommand_has_help(command: list[str]) -> None:
+    result = piezod(*command, "--help")
+    assert result.returncode == 0
+    assert "usage: piezod" in result.stdout
+
+
+def test_paper_table1_command() -> None:
+    result = piezod("paper", "table1")
+    assert result.returncode == 0
+    assert result.stdout.count("same as the paper") == 4
+
+
+def test_console_entry_point_is_installed() -> None:
+    script = Path(sys.executable).with_name("piezod")
+    assert script.exists(), "pip install puts a 'piezod' command beside python"
+    result = subprocess.run([str(script), "--version"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0 and result.stdout.startswith("piezod ")
