@@ -23,6 +23,7 @@ from scipy.interpolate import CubicSpline
 
 from piezod.errors import CurveError, PlanningError
 from piezod.planning import expressions as ex
+from piezod.validation import finite_number
 
 FloatArray = NDArray[np.float64]
 Derivatives = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
@@ -33,12 +34,7 @@ MAX_WAYPOINTS = 100_000
 
 
 def _finite_float(value: object, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise CurveError(f"{name} must be a number, not {type(value).__name__}", field=name)
-    number = float(value)
-    if not math.isfinite(number):
-        raise CurveError(f"{name} must be finite, not {number}", field=name)
-    return number
+    return finite_number(value, name, CurveError)
 
 
 class Curve(ABC):
@@ -80,28 +76,20 @@ def _direction(start: float, end: float, what: str) -> int:
     return 1 if end > start else -1
 
 
-@dataclass(frozen=True)
 class _Compiled:
     """One expression with its first and second derivatives, compiled both ways."""
 
-    text: str
-    variable: str
-    tree: ex.Node
-    d1: ex.Node
-    d2: ex.Node
-
-    @classmethod
-    def of(cls, text: str, variable: str) -> _Compiled:
-        tree = ex.parse(text, variable)
-        d1 = ex.derivative(tree)
-        return cls(text.strip(), variable, tree, d1, ex.derivative(d1))
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "array", tuple(ex.compile_array(n) for n in (self.tree, self.d1, self.d2)))
-        object.__setattr__(self, "scalar", tuple(ex.compile_scalar(n, self.variable) for n in (self.tree, self.d1)))
+    def __init__(self, text: str, variable: str) -> None:
+        self.text = text.strip()
+        self.variable = variable
+        self.tree = ex.parse(text, variable)
+        self.d1 = ex.derivative(self.tree)
+        self.d2 = ex.derivative(self.d1)
+        self.array = tuple(ex.compile_array(n) for n in (self.tree, self.d1, self.d2))
+        self.f, self.df = (ex.compile_scalar(n, variable) for n in (self.tree, self.d1))
 
     def arrays(self, v: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        f, d1, d2 = self.array  # type: ignore[attr-defined]
+        f, d1, d2 = self.array
         return f(v), d1(v), d2(v)
 
     def check(self, v: FloatArray, label: str) -> tuple[FloatArray, FloatArray, FloatArray, list[str]]:
@@ -251,12 +239,12 @@ class FunctionCurve(Curve):
         self.x_start = _finite_float(x_start, "x_start")
         self.x_end = _finite_float(x_end, "x_end")
         self.direction = _direction(self.x_start, self.x_end, "x")
-        self.f = _Compiled.of(expr, "x")
+        self.f = _Compiled(expr, "x")
         self.q_start = self.direction * self.x_start
         self.q_end = self.direction * self.x_end
         # g* = C + εN with N = (-f', 1)/w; the left normal of travel is direction*N.
         self.upper_side = self.direction
-        self._f, self._d1 = self.f.scalar  # type: ignore[attr-defined]
+        self._f, self._d1 = self.f.f, self.f.df
 
     def evaluate(self, q: FloatArray) -> Derivatives:
         d = float(self.direction)
@@ -289,8 +277,8 @@ class ParametricCurve(Curve):
         self.t_start = _finite_float(t_start, "t_start")
         self.t_end = _finite_float(t_end, "t_end")
         self.direction = _direction(self.t_start, self.t_end, "t")
-        self.fx = _Compiled.of(x_expr, "t")
-        self.fy = _Compiled.of(y_expr, "t")
+        self.fx = _Compiled(x_expr, "t")
+        self.fy = _Compiled(y_expr, "t")
         self.q_start = self.direction * self.t_start
         self.q_end = self.direction * self.t_end
         self.upper_side = 1
@@ -303,10 +291,9 @@ class ParametricCurve(Curve):
         return x, y, d * dx, d * dy, ddx, ddy
 
     def point_at(self, q: float) -> tuple[float, float, float, float]:
-        fx, dx = self.fx.scalar  # type: ignore[attr-defined]
-        fy, dy = self.fy.scalar  # type: ignore[attr-defined]
         t = self.direction * q
-        return fx(t), fy(t), self.direction * dx(t), self.direction * dy(t)
+        d = self.direction
+        return self.fx.f(t), self.fy.f(t), d * self.fx.df(t), d * self.fy.df(t)
 
     def validate(self, q: FloatArray, values: Derivatives) -> list[str]:
         t = self.direction * q

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ast
 import difflib
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -241,6 +242,8 @@ def mul(a: Node, b: Node) -> Node:
 
 
 def div(a: Node, b: Node) -> Node:
+    if b == ZERO:
+        raise ExpressionError(f"division by zero in {to_text(a)} / 0")
     if isinstance(a, Const) and isinstance(b, Const):
         return _fold(lambda: a.value / b.value, f"{to_text(a)}/{to_text(b)}")
     if a == ZERO:
@@ -321,6 +324,8 @@ def _derive(node: Node) -> Node:
         if not has_var(b):  # a**c: c*a**(c-1)*a'
             return mul(mul(b, power(a, sub(b, ONE))), _derive(a))
         if not has_var(a):  # c**b: c**b*log(c)*b'
+            if isinstance(a, Const) and a.value <= 0:
+                raise ExpressionError(f"{to_text(node)}: a base ≤ 0 to a variable power is undefined")
             return mul(mul(node, call("log", a)), _derive(b))
         return mul(node, add(mul(_derive(b), call("log", a)), div(mul(b, _derive(a)), a)))
     inner = _derive(node.arg)
@@ -430,6 +435,13 @@ _SCALAR_FUNCTIONS: dict[str, Callable[[float], float]] = {
     "log": math.log, "sqrt": math.sqrt, "abs": math.fabs, "sign": _sign,
 }  # fmt: skip
 
+_SCALAR_BINARY: dict[str, Callable[[float, float], float]] = {
+    "+": operator.add, "-": operator.sub, "*": operator.mul, "/": operator.truediv, "**": math.pow,
+}  # fmt: skip
+_ARRAY_BINARY: dict[str, Callable[[FloatArray, FloatArray], FloatArray]] = {
+    "+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide, "**": np.power,
+}  # fmt: skip
+
 _ARRAY_FUNCTIONS: dict[str, Callable[[FloatArray], FloatArray]] = {
     "sin": np.sin, "cos": np.cos, "tan": np.tan, "asin": np.arcsin, "acos": np.arccos,
     "atan": np.arctan, "sinh": np.sinh, "cosh": np.cosh, "tanh": np.tanh, "exp": np.exp,
@@ -460,17 +472,8 @@ def _compile_array(node: Node) -> ArrayFn:
     if isinstance(node, Call):
         fn, arg_a = _ARRAY_FUNCTIONS[node.fn], _compile_array(node.arg)
         return lambda v: fn(arg_a(v))
-    left, right = _compile_array(node.left), _compile_array(node.right)
-    match node.op:
-        case "+":
-            return lambda v: left(v) + right(v)
-        case "-":
-            return lambda v: left(v) - right(v)
-        case "*":
-            return lambda v: left(v) * right(v)
-        case "/":
-            return lambda v: left(v) / right(v)
-    return lambda v: np.power(left(v), right(v))
+    left, right, op = _compile_array(node.left), _compile_array(node.right), _ARRAY_BINARY[node.op]
+    return lambda v: op(left(v), right(v))
 
 
 def compile_scalar(node: Node, variable: str = "x") -> ScalarFn:
@@ -509,22 +512,13 @@ def _compile_scalar(node: Node) -> ScalarFn:
             return fn  # sin(x): no closure around math.sin
         arg_s = _compile_scalar(node.arg)
         return lambda v: fn(arg_s(v))
-    left, right = _compile_scalar(node.left), _compile_scalar(node.right)
-    if isinstance(node.left, Const) and node.op in "*+":  # 3 * sin(x), 1 + x: fold the constant in
+    left, right, op = _compile_scalar(node.left), _compile_scalar(node.right), _SCALAR_BINARY[node.op]
+    if isinstance(node.left, Const):  # 3 * sin(x), 1 + x: the constant needs no call
         c = node.left.value
-        return (lambda v: c * right(v)) if node.op == "*" else (lambda v: c + right(v))
-    match node.op:
-        case "+":
-            return lambda v: left(v) + right(v)
-        case "-":
-            return lambda v: left(v) - right(v)
-        case "*":
-            return lambda v: left(v) * right(v)
-        case "/":
-            return lambda v: left(v) / right(v)
-    if isinstance(node.right, Const) and node.right.value == 2.0:
+        return lambda v: op(c, right(v))
+    if node.op == "**" and isinstance(node.right, Const) and node.right.value == 2.0:
         return lambda v: (lambda a: a * a)(left(v))  # exact and cheaper than pow
-    return lambda v: math.pow(left(v), right(v))
+    return lambda v: op(left(v), right(v))
 
 
 # --- diagnosis ------------------------------------------------------------------------------------
@@ -562,25 +556,12 @@ def _explain(node: Node, v: FloatArray, variable: str) -> tuple[FloatArray, str 
         right, p_right = _explain(node.right, v, variable)
         if p_right:
             return right, p_right
-        out = _apply(node.op, left, right)
+        out = _ARRAY_BINARY[node.op](left, right)
         bad = ~np.isfinite(out)
         if not bad.any():
             return out, None
         i = int(np.argmax(bad))
         return out, _describe(node, variable, v[i], (left[i], right[i]))
-
-
-def _apply(op: str, left: FloatArray, right: FloatArray) -> FloatArray:
-    match op:
-        case "+":
-            return left + right
-        case "-":
-            return left - right
-        case "*":
-            return left * right
-        case "/":
-            return left / right
-    return np.power(left, right)
 
 
 def _describe(node: Node, variable: str, at: float, args: tuple[float, ...]) -> str:

@@ -27,6 +27,7 @@ from scipy.optimize import minimize_scalar
 from piezod.errors import ParameterError
 from piezod.planning.curves import Curve, CurveSamples, sample_curve
 from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule, direction_sign
+from piezod.validation import finite_number
 
 FloatArray = NDArray[np.float64]
 
@@ -35,6 +36,10 @@ MIN_SECTORS, MAX_SECTORS = 2, 12
 INWARD_TOLERANCE = 1e-9
 #: exits closer than this fraction of ε are the zero-length root at the start
 ZERO_ROOT_FRACTION = 1e-9
+#: an exit nearer than this fraction of ε ahead of the robot is the robot itself: for a ray
+#: almost tangent to its own boundary, or where an offset curve crosses itself (ε beyond a
+#: radius of curvature) and its other branch passes through the robot
+MIN_LEG_FRACTION = 1e-6
 #: legs without new progress along the curve before the plan is declared a loop
 STALL_LEGS = 200
 #: samples per ε of arc length on the offset curves
@@ -74,8 +79,8 @@ class _Exit:
 
     t: float
     contact: _Contact
-    row: int = -1
-    k: int = -1
+    row: int
+    k: int
     tau_hi: float = 1.0  # below 1: a dip's crossing pair, split between its two crossings
     f_lo: float = math.nan
     f_hi: float = math.nan  # NaN: evaluate exactly
@@ -83,6 +88,7 @@ class _Exit:
 
 
 _SIDES = (1.0, -1.0)  # offset rows: +1 left of travel, -1 right
+_CAP_ROW = -1  # the row of an exit through an end cap; its k is the cap (0 start, 1 end)
 
 
 def _paper_signs(gamma_deg: float) -> tuple[int, int]:
@@ -142,12 +148,7 @@ def _check_parameters(
     epsilon: float, alpha_deg: float, sectors: int, step: float | None, start: StartSpec
 ) -> tuple[float, float, int, float, str]:
     def number(value: object, name: str) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-            raise ParameterError(f"{name} must be a number, not {type(value).__name__}", field=name)
-        result = float(value)
-        if not math.isfinite(result):
-            raise ParameterError(f"{name} must be finite, not {result}", field=name)
-        return result
+        return finite_number(value, name, ParameterError)
 
     eps = number(epsilon, "epsilon")
     if eps <= 0:
@@ -203,6 +204,11 @@ class _Planner:
         turn = np.hypot(np.diff(self.bdx, axis=1), np.diff(self.bdy, axis=1))
         turn = np.maximum(turn, np.maximum(np.roll(turn, 1, axis=1), np.roll(turn, -1, axis=1)))
         self.dip_bound = turn * (self.h / 4.0) + 1e-12 * eps
+        forward = self.bdx * (s.dx / w) + self.bdy * (s.dy / w)
+        self.inside = _swallowtails(self.boundary, forward)
+        self.has_swallowtails = bool(self.inside.any())
+        # prefix counts make "does this window hold any?" O(1) per leg
+        self.inside_count = np.concatenate((np.zeros((2, 1), np.int64), np.cumsum(self.inside, axis=1)), axis=1)
         self.x, self.y = s.x, s.y
         self.arc = s.arc
         self.q_start, self.q_end = self.curve.q_start, self.curve.q_end
@@ -216,6 +222,7 @@ class _Planner:
         # rejects what a line (eq. 13) would offer behind the robot, which a ray never does.
         self.leg_signs = [(direction_sign(ux), direction_sign(uy)) for ux, uy in self.unit_list]
         self.t_min = ZERO_ROOT_FRACTION * eps
+        self.min_leg = MIN_LEG_FRACTION * eps
         self._projectors: dict[tuple[int, ...], FloatArray] = {}
 
     # --- geometry helpers ----------------------------------------------------------------------
@@ -364,15 +371,19 @@ class _Planner:
             return None
         d_x, d_y = self._function_direction(state.foot_q, state.foot_point)
         excluded: set[tuple[int, int, int]] = set()
-        while True:
+        for _ in range(4 * len(rays) + 4):  # each retry excludes one exit; a few suffice
             choice = self._choose(state, rays, d_x, d_y, recent_length, excluded)
             if choice is None:
                 return None
             ray, rule, ex = choice
             new_state = self._land(state, ray, ex)
-            if new_state is not None:
+            ux, uy = self.unit_list[ray]
+            if new_state is not None and (new_state.x - state.x) * ux + (new_state.y - state.y) * uy > self.min_leg:
                 return ray, rule, new_state
-            excluded.add((ray, ex.row, ex.k))  # a dip the exact curve does not have
+            # On the exact curve the exit is not ahead of the robot: a dip the curve does not
+            # have, the robot's own crossing, or one just behind it that sampling put ahead.
+            excluded.add((ray, ex.row, ex.k))
+        return None
 
     def _choose(
         self,
@@ -491,12 +502,23 @@ class _Planner:
         t_root = np.where(crossing & (t_root > self.t_min), t_root, np.inf)
         divided: _Divided | None = None
         if state.contact is _Contact.OFFSET:
-            divided = self._drop_zero_root(state, side, along, t_root, i0)
+            divided = self._drop_zero_root(state, rays, side, along, t_root, i0)
         abs_side = np.abs(side)
         dips = (np.minimum(abs_side[:, :, :-1], abs_side[:, :, 1:]) < self.dip_bound[:, i0:i1]) & ~crossing
+        if divided is not None:
+            for k in divided.intervals:
+                dips[:, divided.row, k - i0] = False  # the divided side function decides there
+        if self.has_swallowtails and self.inside_count[:, i1].sum() > self.inside_count[:, i0].sum():
+            inside = self.inside[:, i0:i1]
+            t_root[:, inside] = np.inf
+            dips[:, inside] = False
+        for ray, row, k in excluded:
+            if row != _CAP_ROW and ray in rays and i0 <= k < i1:
+                t_root[rays.index(ray), row, k - i0] = np.inf
+                dips[rays.index(ray), row, k - i0] = False
         dip_brackets: dict[tuple[int, int, int], float] = {}
         if dips.any():
-            self._find_dips(rays, dips, side, along, t_root, i0, excluded, dip_brackets)
+            self._find_dips(rays, dips, side, along, t_root, i0, dip_brackets)
         flat = t_root.reshape(len(rays), -1)
         best = np.argmin(flat, axis=1).tolist()
         width -= 1
@@ -505,13 +527,14 @@ class _Planner:
             row, k = divmod(best[a], width)
             t = float(flat[a, best[a]])
             ex: _Exit | None = None
-            if math.isfinite(t) and (ray, row, i0 + k) not in excluded:
+            if math.isfinite(t):
                 ex = self._offset_exit(t, a, row, k, i0, side, dip_brackets, divided)
             for cap_index, touches in ((0, i0 == 0), (1, i1 == self.n - 1)):
-                if touches:
+                if touches and (ray, _CAP_ROW, cap_index) not in excluded:
                     t_cap = self._cap_exit(state, ray, cap_index)
                     if t_cap < (ex.t if ex is not None else math.inf):
-                        ex = _Exit(t_cap, _Contact.CAP_START if cap_index == 0 else _Contact.CAP_END)
+                        contact = _Contact.CAP_START if cap_index == 0 else _Contact.CAP_END
+                        ex = _Exit(t_cap, contact, _CAP_ROW, cap_index)
             exits.append(ex)
         return exits
 
@@ -529,36 +552,46 @@ class _Planner:
         kg = i0 + k
         if (a, row, k) in dip_brackets:
             return _Exit(t, _Contact.OFFSET, row, kg, dip_brackets[(a, row, k)], float(side[a, row, k]))
-        if divided is not None and divided.k == kg and divided.row == row:
-            return _Exit(t, _Contact.OFFSET, row, kg, 1.0, float(divided.lo[a]), float(divided.hi[a]), divided=True)
+        if divided is not None and divided.row == row and kg in divided.intervals:
+            lo, hi = divided.intervals[kg]
+            return _Exit(t, _Contact.OFFSET, row, kg, 1.0, lo[a], hi[a], divided=True)
         return _Exit(t, _Contact.OFFSET, row, kg, 1.0, float(side[a, row, k]), float(side[a, row, k + 1]))
 
     def _drop_zero_root(
-        self, state: _State, side: FloatArray, along: FloatArray, t_root: FloatArray, i0: int
+        self, state: _State, rays: list[int], side: FloatArray, along: FloatArray, t_root: FloatArray, i0: int
     ) -> _Divided | None:
         """Remove the zero-length root where the robot stands on an offset curve (decision 2).
 
         Sampling may place that crossing a round-off away from zero, so it is removed by
-        position: in the one sample interval holding the robot's parameter q0, a crossing
-        remains only if side(q)/(q - q0), which keeps every other root, changes sign there.
+        position: in the sample interval holding the robot's parameter q0 (both intervals
+        beside it when q0 is a sample), a crossing remains only if side(q)/(q - q0), which
+        keeps every other root and tends to side'(q0) at q0, changes sign there. A ray
+        grazing its own boundary right beside the robot is found this way too.
         """
         row, q0 = state.row, state.contact_q
-        kg = min(max(int((q0 - self.q_start) / self.h), 0), self.n - 2)
-        k = kg - i0
-        if not 0 <= k < side.shape[2] - 1:
-            return None
-        below, above = q0 - self.q[kg], self.q[kg + 1] - q0
-        if below <= 1e-10 * self.h or above <= 1e-10 * self.h:
-            return None  # q0 is a sample: its crossings lie nearer than t_min and are already gone
-        lo = (side[:, row, k] / -below).tolist()
-        hi = (side[:, row, k + 1] / above).tolist()
-        for a, (f_lo, f_hi) in enumerate(zip(lo, hi, strict=True)):
-            t = math.inf
-            if (f_lo > 0) != (f_hi > 0):
-                t0 = float(along[a, row, k])
-                t = t0 + f_lo / (f_lo - f_hi) * (float(along[a, row, k + 1]) - t0)
-            t_root[a, row, k] = t if t > self.t_min else math.inf
-        return _Divided(row, kg, lo, hi)
+        position = (q0 - self.q_start) / self.h
+        nearest = round(position)
+        if abs(position - nearest) < 1e-9:  # on a sample: side/(q - q0) there is side'(q0)
+            samples = [k for k in (nearest - 1, nearest, nearest + 1) if 0 <= k - i0 < side.shape[2]]
+            values = {
+                k: (
+                    (self._projector(rays)[: len(rays)] @ (self.bdx[row, k], self.bdy[row, k]))
+                    if k == nearest
+                    else side[:, row, k - i0] / (self.q[k] - q0)
+                ).tolist()
+                for k in samples
+            }
+        else:
+            below = math.floor(position)
+            samples = [below, below + 1] if 0 <= below - i0 < side.shape[2] - 1 else []
+            values = {k: (side[:, row, k - i0] / (self.q[k] - q0)).tolist() for k in samples}
+        intervals = {k: (values[k], values[k + 1]) for k in samples if k + 1 in values}
+        for k, (lo, hi) in intervals.items():
+            t0, t1 = along[:, row, k - i0].tolist(), along[:, row, k + 1 - i0].tolist()
+            for a, (f_lo, f_hi) in enumerate(zip(lo, hi, strict=True)):
+                t = t0[a] + f_lo / (f_lo - f_hi) * (t1[a] - t0[a]) if (f_lo > 0) != (f_hi > 0) else math.inf
+                t_root[a, row, k - i0] = t if t > self.t_min else math.inf
+        return _Divided(row, intervals)
 
     def _find_dips(
         self,
@@ -568,14 +601,11 @@ class _Planner:
         along: FloatArray,
         t_root: FloatArray,
         i0: int,
-        excluded: set[tuple[int, int, int]],
         dip_brackets: dict[tuple[int, int, int], float],
     ) -> None:
         """Crossing pairs between two samples of the same sign: a ray grazing a boundary."""
         for a, row, k in zip(*np.nonzero(dips), strict=True):
             ray, kg = rays[a], i0 + int(k)
-            if (ray, int(row), kg) in excluded:
-                continue
             ux, uy = self.unit_list[ray]
             m0 = (ux * self.bdy[row, kg] - uy * self.bdx[row, kg]) * self.h
             m1 = (ux * self.bdy[row, kg + 1] - uy * self.bdx[row, kg + 1]) * self.h
@@ -683,13 +713,64 @@ class _Planner:
         return q_best, math.sqrt(distance2)
 
 
+def _swallowtails(boundary: FloatArray, forward: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Sample intervals of each offset curve that lie inside the tube, not on its boundary.
+
+    Where ε exceeds the radius of curvature on the inner side, the offset curve runs
+    backwards (its velocity against the curve's) between two cusps and crosses itself
+    on either side: a swallowtail. Everything between the crossing's two parameters is
+    nearer than ε to some other stretch of the curve, so a ray passes through it.
+    Returns a (2, n - 1) mask of intervals [q_k, q_k+1].
+    """
+    rows, n = forward.shape
+    inside = np.zeros((rows, n - 1), dtype=bool)
+    for row in range(rows):
+        backwards = forward[row] <= 0
+        if not backwards.any():
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], backwards.astype(np.int8), [0]))))
+        points = boundary[:, row, :].T
+        for first, end in zip(edges[::2], edges[1::2], strict=True):
+            lo, hi = _self_crossing(points, int(first), int(end) - 1)
+            inside[row, lo:hi] = True
+    return inside
+
+
+def _self_crossing(points: FloatArray, first: int, last: int) -> tuple[int, int]:
+    """The sample intervals (i, j) where the polyline crosses itself around the run first..last.
+
+    Searches segments before the run against segments after it, nearest first, widening
+    the search; returns the intervals strictly between the crossing segments, or just the
+    run if the tail leaves the curve's range before crossing.
+    """
+    n = len(points)
+    for reach in (64, 512, 4096):
+        before = np.arange(max(first - reach, 0), first)
+        after = np.arange(last, min(last + reach, n - 1))
+        if before.size == 0 or after.size == 0:
+            break
+        a0, a1 = points[before][:, None, :], points[before + 1][:, None, :]
+        b0, b1 = points[after][None, :, :], points[after + 1][None, :, :]
+        da, db = a1 - a0, b1 - b0
+        denominator = da[..., 0] * db[..., 1] - da[..., 1] * db[..., 0]
+        offset = b0 - a0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (offset[..., 0] * db[..., 1] - offset[..., 1] * db[..., 0]) / denominator
+            t = (offset[..., 0] * da[..., 1] - offset[..., 1] * da[..., 0]) / denominator
+        hits = (s >= 0) & (s <= 1) & (t >= 0) & (t <= 1)
+        if hits.any():
+            i_index, j_index = np.nonzero(hits)
+            # the crossing that closes the smallest loop around the run
+            best = int(np.argmin((first - before[i_index]) + (after[j_index] - last)))
+            return int(before[i_index[best]]) + 1, int(after[j_index[best]])
+    return first, last + 1
+
+
 class _Divided(NamedTuple):
-    """The sample interval holding the robot's own zero root, with side(q)/(q - q0) at its ends."""
+    """The sample intervals holding the robot's own zero root, with side(q)/(q - q0) at their ends."""
 
     row: int
-    k: int
-    lo: list[float]
-    hi: list[float]
+    intervals: dict[int, tuple[list[float], list[float]]]  # k -> (values at q_k, at q_k+1) per ray
 
 
 def _hermite(tau: float, y0: float, y1: float, m0: float, m1: float) -> tuple[float, float]:

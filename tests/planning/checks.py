@@ -26,10 +26,13 @@ def assert_valid_plan(curve: Curve, plan: Plan) -> None:
         assert 1 <= leg.sector <= plan.settings.sectors
         assert leg.length > 0
         assert math.isclose(leg.length, math.dist(leg.start, leg.end), rel_tol=1e-12)
-        # every leg runs along its sector's direction γ_j (eq. 5)
+        # every leg runs along its sector's direction γ_j (eq. 5): its end lies on the sector's
+        # ray from its start, to round-off
         gamma = math.radians(plan.settings.sector_angles_deg()[leg.sector - 1])
-        direction = np.subtract(leg.end, leg.start) / leg.length
-        assert np.allclose(direction, (math.cos(gamma), math.sin(gamma)), atol=1e-9)
+        dx, dy = np.subtract(leg.end, leg.start)
+        scale = 1.0 + max(abs(v) for v in (*leg.start, *leg.end))
+        assert abs(math.cos(gamma) * dy - math.sin(gamma) * dx) <= 1e-12 * scale, f"leg {leg.index} off its ray"
+        assert math.cos(gamma) * dx + math.sin(gamma) * dy > 0, f"leg {leg.index} runs backwards"
     if plan.status is PlanStatus.REACHED:
         assert plan.switching_points > 0
         assert report.crosses_goal_normal, "a reached plan must end past the goal's normal"

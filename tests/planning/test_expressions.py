@@ -65,7 +65,9 @@ def test_grammar_evaluates_like_math(text: str, x: float, expected: float) -> No
         ("True", "is not a number"),
         ("1j", "is not a number"),
         ("1e999", "too large"),
-        ("1/0", "undefined"),
+        ("1/0", "division by zero"),
+        ("x/0", "division by zero in x / 0"),
+        ("(-2)**x", "base ≤ 0 to a variable power"),
         ("log(-1)", "undefined"),
         ("sqrt(-1)", "undefined"),
         ("x" + " + x" * 200, "too long"),
@@ -78,7 +80,7 @@ def test_grammar_evaluates_like_math(text: str, x: float, expected: float) -> No
 )
 def test_bad_expressions_name_the_problem(text: str, message: str) -> None:
     with pytest.raises(ExpressionError, match=message):
-        ex.parse(text)
+        ex.derivative(ex.parse(text))  # what a curve does with its text
 
 
 def test_the_variable_is_chosen_per_curve() -> None:

@@ -132,7 +132,7 @@ def test_each_leg_obeys_the_rule_that_chose_it(
     curve = FunctionCurve(expr, x_start, x_end)
     plan = plan_switching_legs(curve, epsilon=0.1, alpha_deg=alpha)
     _, feet = CurveDistance(curve, 0.1 / 64)(plan.starts)
-    f = curve.f.scalar[0]  # type: ignore[attr-defined]
+    f = curve.f.f
     counts = dict.fromkeys(SelectionRule, 0)
     for leg, foot in zip(plan.legs, feet, strict=True):
         x_f = float(foot)
@@ -264,4 +264,36 @@ def test_progress_is_reported() -> None:
 def test_random_plans_stay_in_the_tube(alpha: float, sectors: int, epsilon: float, expr: str, start: str) -> None:
     curve = FunctionCurve(expr, -2.0, 2.0)
     plan = plan_switching_legs(curve, epsilon=epsilon, alpha_deg=alpha, sectors=sectors, start=start)
+    assert_valid_plan(curve, plan)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    alpha=st.floats(0, 360),
+    sectors=st.integers(2, 12),
+    epsilon=st.floats(0.02, 0.15),
+    a=st.integers(1, 3),
+    b=st.integers(1, 4),
+    t_end=st.floats(1.0, 6.0),
+)
+def test_random_parametric_plans_stay_in_the_tube(
+    alpha: float, sectors: int, epsilon: float, a: int, b: int, t_end: float
+) -> None:
+    curve = ParametricCurve(f"0.5*sin({a}*t)/{a} + t", f"cos({b}*t)", 0.0, t_end)  # x' ≥ 0.5: regular
+    plan = plan_switching_legs(curve, epsilon=epsilon, alpha_deg=alpha, sectors=sectors)
+    assert_valid_plan(curve, plan)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    steps=st.lists(st.tuples(st.floats(0.3, 1.0), st.floats(-0.8, 0.8)), min_size=1, max_size=6),
+    alpha=st.floats(0, 360),
+    sectors=st.integers(3, 8),
+)
+def test_random_waypoint_plans_stay_in_the_tube(steps: list[tuple[float, float]], alpha: float, sectors: int) -> None:
+    points = [[0.0, 0.0]]
+    for dx, dy in steps:
+        points.append([points[-1][0] + dx, points[-1][1] + dy])
+    curve = PolylineCurve(points)
+    plan = plan_switching_legs(curve, epsilon=0.05, alpha_deg=alpha, sectors=sectors)
     assert_valid_plan(curve, plan)
