@@ -348,13 +348,12 @@ class _Planner:
         # s is in x for y = f(x) (the paper's eq. 10), in arc length for other curves
         ahead = self.samples.q_at_arc(self.samples.arc_at(foot) + step) if self.curve.tracked else foot + step
         ahead = min(ahead, self.q_end)
-        if foot_point is not None and ahead - foot > 1e-9 * step:
-            x0, y0 = foot_point
-        else:
-            x0, y0, dx, dy = self.curve.point_at(foot)
         if ahead - foot > 1e-9 * step:
+            x0, y0 = foot_point or self.curve.point_at(foot)[:2]
             x1, y1, _, _ = self.curve.point_at(ahead)
             dx, dy = x1 - x0, y1 - y0
+        else:  # at the goal itself: the tangent
+            _, _, dx, dy = self.curve.point_at(foot)
         norm = math.hypot(dx, dy)
         return direction_sign(dx / norm), direction_sign(dy / norm)
 
