@@ -47,6 +47,8 @@ def decode_payload(cls: type[Message], data: bytes) -> Message:
         raw = (word >> spec.start) & ((1 << spec.bits) - 1)
         if spec.signed and raw >> (spec.bits - 1):
             raw -= 1 << spec.bits
+        if spec.kind is not None and spec.maximum is not None:
+            raw &= spec.maximum  # reserved flag bits: ignored by receivers
         values[spec.name] = spec.from_raw(raw) if spec.kind is None else raw
     try:
         return cls(**values)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from firmware_protocol.messages import Ack, Position, Segment, Status
-from firmware_protocol.serial_framing import CRC_BYTES, END, ESC, HEADER_BYTES
+from firmware_protocol.serial_framing import CRC_BYTES, DELIMITER, HEADER_BYTES
 
 CAN_TAIL_BITS = 1 + 1 + 1 + 7 + 3  # CRC delimiter, ACK slot, ACK delimiter, EOF, intermission
 SERIAL_BITS_PER_BYTE = 10  # start bit, 8 data bits, stop bit
@@ -70,21 +70,12 @@ def _stuff_bits(bits: list[int]) -> int:
 
 
 def serial_frame_bytes(data_bytes: int, *, worst: bool) -> int:
-    """Bytes of a serial frame on the wire: stuffed header, data and CRC, then END.
+    """Bytes of a serial frame on the wire: stuffed header, data and CRC, then END END.
 
     At worst every byte is END or ESC and is sent as two; typically none is.
     """
     raw = HEADER_BYTES + data_bytes + CRC_BYTES
-    return (2 * raw if worst else raw) + 1
-
-
-def serial_stuffed_bytes(frame: bytes) -> int:
-    """Bytes a given encoded serial frame occupies (it is already stuffed)."""
-    return len(frame)
-
-
-def _escapes(raw: bytes) -> int:
-    return sum(1 for b in raw if b in (END, ESC))
+    return (2 * raw if worst else raw) + len(DELIMITER)
 
 
 @dataclass(frozen=True)

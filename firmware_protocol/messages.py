@@ -132,12 +132,16 @@ class Field:
         if self.kind is not None:
             try:
                 if isinstance(value, str):  # by name, as in vectors.json
-                    return int(self.kind[value])
-                if isinstance(value, bool):
+                    raw = int(self.kind[value])
+                elif isinstance(value, bool):
                     raise TypeError("a bool is not an enum value")
-                return int(self.kind(value))
+                else:
+                    raw = int(self.kind(value))
             except (KeyError, ValueError, TypeError) as err:
                 raise FieldError(f"{where}: {value!r} is not a valid {self.kind.__name__}") from err
+            if self.maximum is not None and raw > self.maximum:  # flags beyond those defined
+                raise FieldError(f"{where}: {value!r} sets reserved bits (at most {self.maximum:#x})")
+            return raw
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise FieldError(f"{where} must be a number, not {type(value).__name__}")
         if isinstance(value, float) and not math.isfinite(value):
@@ -341,7 +345,7 @@ class Fault(Message):
     DIRECTION = Direction.BOARD_TO_HOST
     LAYOUT = (
         Field("code", 0, 8, kind=FaultCode, doc="the fault that just occurred"),
-        Field("active", 8, 8, kind=Faults, doc="all faults now active"),
+        Field("active", 8, 8, kind=Faults, maximum=0x3F, doc="all faults now active (bits 6-7 reserved)"),
         Field("seq", 16, SEQ_BITS, doc="the segment in progress when it occurred (or the last done)"),
         Field("boot_id", 32, 16, doc="the board's boot id"),
         Field("counter", 48, 8, doc="frame counter of FAULT messages"),
@@ -394,7 +398,7 @@ class Status(Message):
     DIRECTION = Direction.BOARD_TO_HOST
     LAYOUT = (
         Field("state", 0, 4, kind=BoardState, doc="the board's state"),
-        Field("faults", 8, 8, kind=Faults, doc="active faults"),
+        Field("faults", 8, 8, kind=Faults, maximum=0x3F, doc="active faults (bits 6-7 reserved)"),
         Field("queue_depth", 16, 8, doc="segments received and not yet done, the one in progress included"),
         Field("done_seq", 24, SEQ_BITS, doc="the last segment executed to its end (8191 before the first)"),
         Field("boot_id", 40, 16, doc="changes at every reset of the board"),

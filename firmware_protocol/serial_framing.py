@@ -1,11 +1,13 @@
-"""Messages over a byte stream: SLIP-style byte stuffing (RFC 1055) with a CRC-16.
+"""Messages over a byte stream: SLIP-style byte stuffing (RFC 1055), a CRC-16, and a two-byte delimiter.
 
 A frame is ``type, node, data..., crc_hi, crc_lo`` (the same data bytes as on CAN;
-CRC-16/CCITT-FALSE over everything before it), stuffed and ended by END (0xC0).
-Together with the fixed length of each message type this catches every single-bit
-error: a flipped bit either stays within one byte, which the CRC always detects, or
-makes or breaks an escape or a delimiter, which changes the frame's length.
-Pure: bytes in, messages out.
+CRC-16/CCITT-FALSE over everything before it), stuffed so that no END (0xC0) is left
+in it, and ended by END END. Together with the fixed length of each message type this
+catches every single-bit error: a flipped bit either stays within one byte, which the
+CRC always detects, or makes or breaks an escape (the frame's length changes), or
+makes an END, which is alone (no frame holds one) or cuts the frame short by a byte.
+A single END delimiter would not do: the tail of a frame split by a flipped bit could
+pass as a frame of its own. Pure: bytes in, messages out.
 """
 
 from __future__ import annotations
@@ -25,6 +27,10 @@ HEADER_BYTES = 2  # type, node
 CRC_BYTES = 2
 MAX_FRAME_BYTES = HEADER_BYTES + 8 + CRC_BYTES  # 12 before stuffing
 MAX_STUFFED_BYTES = 2 * MAX_FRAME_BYTES  # 24 between delimiters, at worst
+DELIMITER = bytes((END, END))
+#: what a sender sends to resynchronise a receiver in any state (after opening a port, say):
+#: the 0x00 ends an END the receiver may hold, END END ends whatever frame it was collecting
+RESYNC = b"\x00" + DELIMITER
 
 _END = bytes((END,))
 _ESC = bytes((ESC,))
@@ -65,14 +71,14 @@ def unstuff(stuffed: bytes) -> bytes:
 
 
 def encode_serial(message: Message, node_id: int = 0) -> bytes:
-    """The stuffed frame carrying ``message`` to or from ``node_id``, END included."""
+    """The stuffed frame carrying ``message`` to or from ``node_id``, its END END delimiter included."""
     check_node(message, node_id)
     frame = bytes((message.TYPE, node_id)) + encode_payload(message)
-    return stuff(frame + crc16(frame).to_bytes(2, "big")) + _END
+    return stuff(frame + crc16(frame).to_bytes(2, "big")) + DELIMITER
 
 
 def decode_frame(stuffed: bytes) -> tuple[int, Message]:
-    """``(node_id, message)`` from one stuffed frame without its END.
+    """``(node_id, message)`` from one stuffed frame without its delimiter.
 
     Raises:
         FramingError, CrcError, DecodeError: what is wrong with the frame.
@@ -97,13 +103,15 @@ def decode_frame(stuffed: bytes) -> tuple[int, Message]:
 class SerialDecoder:
     """Turns a byte stream into messages, whatever arrives.
 
-    ``feed`` never raises: bytes that do not make a valid frame are dropped, counted
-    by reason in ``drops``, and the decoder resynchronises at the next END.
+    ``feed`` never raises: a frame that is not valid is dropped and counted by reason in
+    ``drops`` (once, as soon as it is known to be bad), and the decoder resynchronises at
+    the next END END.
     """
 
     def __init__(self) -> None:
         self._buffer = bytearray()
-        self._discarding = False
+        self._bad = False  # the frame being collected is already known to be invalid
+        self._pending_end = False  # an END arrived: a delimiter if another follows
         self.frames = 0
         self.drops: Counter[str] = Counter()
         self.last_error: RemoteProtocolError | None = None
@@ -115,32 +123,44 @@ class SerialDecoder:
     def feed(self, data: bytes) -> list[tuple[int, Message]]:
         """The complete ``(node_id, message)`` pairs found in ``data`` and what came before it."""
         found: list[tuple[int, Message]] = []
-        start = 0
-        while True:
-            end = data.find(END, start)
+        i, n = 0, len(data)
+        while i < n:
+            if self._pending_end:
+                self._pending_end = False
+                if data[i] == END:
+                    self._finish(found)
+                    i += 1
+                    continue
+                self._mark_bad(FramingError("an END alone inside a frame"), "framing")
+            end = data.find(END, i)
+            self._collect(data[i : n if end < 0 else end])
             if end < 0:
-                self._collect(data[start:])
-                return found
-            self._collect(data[start:end])
-            if self._discarding:
-                self._discarding = False  # resynchronised: the next byte starts a frame
-            elif self._buffer:
-                frame = bytes(self._buffer)
-                self._buffer.clear()
-                self._decode(frame, found)
-            start = end + 1
+                break
+            self._pending_end = True
+            i = end + 1
+        return found
 
     def _collect(self, chunk: bytes) -> None:
-        if self._discarding or not chunk:
+        if self._bad or not chunk:
             return
         self._buffer += chunk
         if len(self._buffer) > MAX_STUFFED_BYTES:
-            # no END where one must have come: a lost delimiter; skip to the next one
-            self._buffer.clear()
-            self._discarding = True
-            self._drop(FramingError(f"more than {MAX_STUFFED_BYTES} bytes without END"), "too long")
+            # no frame is this long: a delimiter was lost; skip to the next one
+            self._mark_bad(FramingError(f"more than {MAX_STUFFED_BYTES} bytes without END END"), "too long")
 
-    def _decode(self, frame: bytes, found: list[tuple[int, Message]]) -> None:
+    def _mark_bad(self, err: RemoteProtocolError, reason: str) -> None:
+        if not self._bad:
+            self._bad = True
+            self._buffer.clear()
+            self._drop(err, reason)
+
+    def _finish(self, found: list[tuple[int, Message]]) -> None:
+        """END END: the frame is complete (an empty one is a flush, and is ignored)."""
+        frame, bad = bytes(self._buffer), self._bad
+        self._buffer.clear()
+        self._bad = False
+        if bad or not frame:
+            return
         try:
             found.append(decode_frame(frame))
             self.frames += 1

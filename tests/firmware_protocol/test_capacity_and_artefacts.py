@@ -55,7 +55,7 @@ def test_the_protocol_carries_7000_segments_per_second_at_1_mbit() -> None:
     assert can_capacity(1_000_000).segments_per_s >= 7000  # worst-case stuffing, ACKs and heartbeats included
     assert can_capacity(500_000).segments_per_s >= 3500
     assert serial_capacity(921_600, worst=False).segments_per_s > serial_capacity(921_600).segments_per_s
-    assert serial_frame_bytes(8, worst=True) == 25 and serial_frame_bytes(8, worst=False) == 13
+    assert serial_frame_bytes(8, worst=True) == 26 and serial_frame_bytes(8, worst=False) == 14
 
 
 def test_protocol_md_holds_the_generated_tables() -> None:

@@ -33,6 +33,7 @@ from firmware_protocol import (
     encode_serial,
 )
 from firmware_protocol.messages import Faults
+from firmware_protocol.serial_framing import DELIMITER, RESYNC
 
 HERE = Path(fp.__file__).parent
 VECTORS = json.loads((HERE / "vectors.json").read_text())["vectors"]
@@ -67,8 +68,8 @@ def test_python_codec_matches_the_golden_vectors(vector: dict[str, Any]) -> None
     assert encode_serial(message, vector["node_id"]).hex() == vector["serial"]
     assert decode_can(vector["can_id"], bytes.fromhex(vector["can_data"])) == (vector["node_id"], message)
     serial = bytes.fromhex(vector["serial"])
-    assert serial[-1] == 0xC0
-    assert decode_frame(serial[:-1]) == (vector["node_id"], message)
+    assert serial[-2:] == b"\xc0\xc0" and 0xC0 not in serial[:-2]
+    assert decode_frame(serial[:-2]) == (vector["node_id"], message)
     assert message.values() == vector["fields"]
 
 
@@ -259,10 +260,10 @@ def test_serial_decoder_recovers_after_garbage_and_truncation(
 ) -> None:
     node, message = item
     frame = encode_serial(message, node)
-    truncated = frame[: min(cut, len(frame) - 1)]  # cut before its END
+    truncated = frame[: min(cut, len(frame) - 2)]  # cut before its delimiter
     decoder = SerialDecoder()
-    # garbage, a truncated frame, then (after the sender's flushing END) a good frame
-    found = decoder.feed(garbage + truncated + b"\xc0" + frame)
+    # garbage, a truncated frame, then (after the sender's resynchronising bytes) a good frame
+    found = decoder.feed(garbage + truncated + RESYNC + frame)
     assert found[-1] == (node, message)
 
 
@@ -274,10 +275,31 @@ def test_every_single_bit_flip_in_a_serial_frame_is_caught(vector: dict[str, Any
     for bit in range(8 * len(frame)):
         flipped = bytearray(frame)
         flipped[bit // 8] ^= 1 << (bit % 8)
-        found = SerialDecoder().feed(b"\xc0" + bytes(flipped) + following)
+        found = SerialDecoder().feed(DELIMITER + bytes(flipped) + following)
         # nothing wrong comes out: the frame is dropped (and at worst the one after it)
         assert all(item in (good, (2, fp.Heartbeat(7))) for item in found), (bit, found)
         assert good not in found
+
+
+@settings(max_examples=300, deadline=None)
+@given(item=messages())
+def test_single_bit_flips_never_make_a_wrong_message(item: tuple[int, Message]) -> None:
+    """The framing's guarantee (PROTOCOL.md 2.2), over random messages rather than the golden ones."""
+    node, message = item
+    frame = encode_serial(message, node)
+    for bit in range(8 * len(frame)):
+        flipped = bytearray(frame)
+        flipped[bit // 8] ^= 1 << (bit % 8)
+        assert SerialDecoder().feed(RESYNC + bytes(flipped)) == [], bit
+
+
+def test_a_flip_that_makes_an_end_no_longer_splits_a_frame() -> None:
+    # With a one-byte delimiter, 0xC1 -> 0xC0 here left a tail that decoded as START(command=7).
+    frame = encode_serial(Segment(seq=7457, sector=6, amplitude_v=40.0, frequency_hz=71720, duration_us=28704), 2)
+    assert frame.hex() == "060221dd2043c108020773b8c0c0"
+    decoder = SerialDecoder()
+    assert decoder.feed(frame.replace(b"\xc1", b"\xc0")) == []
+    assert decoder.drops["framing"] == 1
 
 
 def test_a_lost_byte_costs_one_frame() -> None:
@@ -290,9 +312,10 @@ def test_a_lost_byte_costs_one_frame() -> None:
     assert decoder.dropped == 1
 
 
-def test_a_lost_delimiter_costs_two_frames_and_no_more() -> None:
+@pytest.mark.parametrize("lost", [1, 2])
+def test_a_lost_delimiter_costs_two_frames_and_no_more(lost: int) -> None:
     frames = [encode_serial(Segment(i, 1, 40.0, 25_000, 100), 4) for i in range(5)]
-    stream = b"".join(f[:-1] if i == 1 else f for i, f in enumerate(frames))
+    stream = b"".join(f[:-lost] if i == 1 else f for i, f in enumerate(frames))
     decoder = SerialDecoder()
     assert [m.seq for _, m in decoder.feed(stream)] == [0, 3, 4]  # type: ignore[attr-defined]
 
@@ -302,14 +325,14 @@ def test_long_garbage_without_delimiter_resynchronises() -> None:
     good = encode_serial(fp.Heartbeat(1), 0)
     assert decoder.feed(b"\x55" * 1000) == []
     assert decoder.drops["too long"] == 1
-    assert decoder.feed(b"\x55\x55\xc0" + good) == [(0, fp.Heartbeat(1))]
+    assert decoder.feed(b"\x55\x55" + DELIMITER + good) == [(0, fp.Heartbeat(1))]
 
 
 def test_escaped_bytes_survive() -> None:
     # data bytes that are END and ESC must be stuffed and come back
     message = fp.Ack(seq=0x00C0, credit=0xC0, command=0xDB, boot_lo=0xDB)
     frame = encode_serial(message, 5)
-    assert frame.count(0xC0) == 1 and frame[-1] == 0xC0
+    assert frame.count(0xC0) == 2 and frame.endswith(DELIMITER)
     assert SerialDecoder().feed(frame) == [(5, message)]
 
 
