@@ -183,6 +183,7 @@ def test_derivatives_match_finite_differences(text: str, x: float) -> None:
     tolerance = 1e-5 * (1 + abs(central)) + h * h * 10 * (1 + np.max(np.abs(curvature)))
     assume(abs(slopes[3] - slopes[1]) < 1e-2 * (1 + abs(slopes[2])))  # no kink between
     assert slopes[2] == pytest.approx(central, abs=tolerance)
+    assume(abs(curvature[3] - curvature[1]) < 1e-2 * (1 + abs(curvature[2])))  # no kink of f'' either
     central2 = (slopes[3] - slopes[1]) / (2 * h)
     assert curvature[2] == pytest.approx(central2, abs=1e-4 * (1 + abs(central2)) + 1e-3)
 
