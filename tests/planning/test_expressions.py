@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from piezod.errors import CurveError, ExpressionError
@@ -162,6 +162,7 @@ def _expressions() -> st.SearchStrategy[str]:
 
 @settings(max_examples=300, deadline=None)
 @given(text=_expressions(), x=st.floats(-3.0, 3.0))
+@example(text="(x * abs(x))", x=7.967405959800142e-293)  # f'' jumps at 0: no finite difference there
 def test_derivatives_match_finite_differences(text: str, x: float) -> None:
     try:
         tree = ex.parse(text)
