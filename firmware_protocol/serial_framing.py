@@ -155,11 +155,11 @@ class SerialDecoder:
             self._drop(err, reason)
 
     def _finish(self, found: list[tuple[int, Message]]) -> None:
-        """END END: the frame is complete (an empty one is a flush, and is ignored)."""
+        """END END: the frame is complete (an empty one, or the 0x00 of RESYNC, is ignored)."""
         frame, bad = bytes(self._buffer), self._bad
         self._buffer.clear()
         self._bad = False
-        if bad or not frame:
+        if bad or not frame or frame == b"\x00":
             return
         try:
             found.append(decode_frame(frame))

@@ -782,7 +782,7 @@ class BoardSession:
         return events
 
     def next_deadline(self) -> float:
-        deadlines = [self._next_status]
+        deadlines = [self._next_status if self._last_host_frame is not None else math.inf]
         if self._ack_due is not None:
             deadlines.append(self._ack_due)
         for noticed, asked in self._missing.values():

@@ -61,6 +61,11 @@ def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
     output.add_argument("--json", action="store_true", help="print the plan as JSON")
     output.add_argument("--summary", action="store_true", help="print the summary without the table of legs")
     output.add_argument("--plot", metavar="FILE", help="draw the plan to FILE (.png, .svg or .pdf)")
+    robot = parser.add_argument_group("emulation (--emulate: run the plan's segments on the built-in emulator)")
+    robot.add_argument("--emulate", action="store_true", help="drive a noise-free emulated robot and report its true path")
+    robot.add_argument("--speed", type=float, default=200.0, help="robot speed at 40 V, 25 kHz, µm/s (default 200)")
+    robot.add_argument("--amplitude", type=float, default=40.0, help="excitation amplitude, V (default 40)")
+    robot.add_argument("--frequency", type=int, default=25_000, help="excitation frequency, Hz (default 25000)")
 
 
 def curve_from_args(args: argparse.Namespace) -> Curve:
@@ -184,19 +189,71 @@ def command_plan(args: argparse.Namespace) -> int:
         )
     finally:
         progress.done()
+    emulated = emulate(plan, curve, args) if args.emulate else None
     if args.json:
         document: dict[str, Any] = plan.to_dict()
         document["unit"] = args.unit
+        if emulated is not None:
+            document["emulated"] = emulated[1]
         print(json.dumps(document, indent=1))
     else:
         print(format_plan(plan, args.unit, legs=not args.summary))
+        if emulated is not None:
+            e = emulated[1]
+            u = UNITS[args.unit]
+            print(
+                f"emulated: {e['segments']} segments, {e['duration_s']:.3f} s of motion; the true path strays at most "
+                f"{e['max_distance']:.6g} {u} from the curve (ε = {plan.settings.epsilon:g}), and ends "
+                f"{e['end_error']:.3g} {u} from the plan's end"
+            )
+            if e["short_legs"]:
+                print(f"warning: {e['short_legs']} legs were shorter than the shortest segment")
     if args.plot:
         from piezod.plotting import plan_figure, save_figure
 
-        path = save_figure(plan_figure(curve, plan, unit=UNITS[args.unit]), args.plot)
+        executed = emulated[0] if emulated is not None else None
+        path = save_figure(plan_figure(curve, plan, unit=UNITS[args.unit], executed=executed), args.plot)
         if not args.json:
             print(f"plot written to {path}")
     return 0
+
+
+def emulate(plan: Plan, curve: Curve, args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """The plan's segments on a noise-free emulated robot: its true path (in the plan's unit) and a summary."""
+    import dataclasses
+
+    import numpy as np
+
+    from piezod.emulator.trial import emulate_plan
+    from piezod.planning.tube import check_path
+    from piezod.segments import Calibration
+
+    scale = 1000.0 if args.unit == "mm" else 1.0  # the calibration's speeds are in µm/s
+    in_um = dataclasses.replace(
+        plan,
+        starts=plan.starts * scale,
+        ends=plan.ends * scale,
+        settings=dataclasses.replace(plan.settings, epsilon=plan.settings.epsilon * scale),
+    )
+    calibration = Calibration(
+        sectors=plan.settings.sectors,
+        alpha_deg=plan.settings.alpha_deg,
+        speed_um_s=(args.speed,),
+        amplitude_v=args.amplitude,
+        frequency_hz=args.frequency,
+    )
+    trial = emulate_plan(in_um, calibration)
+    path = trial.path_um / scale
+    report = check_path(curve, path[:-1], path[1:], plan.settings.epsilon)
+    summary = {
+        "segments": trial.segments,
+        "duration_s": sum(e.duration_us for e in trial.executions) / 1e6,
+        "max_distance": report.max_distance,
+        "end": [float(path[-1, 0]), float(path[-1, 1])],
+        "end_error": float(np.hypot(*(path[-1] - plan.ends[-1]))),
+        "short_legs": len(trial.short_legs),
+    }
+    return path, summary
 
 
 # --- piezod paper ----------------------------------------------------------------------------------
@@ -234,6 +291,12 @@ def command_paper_fig5(args: argparse.Namespace) -> int:
     return 0
 
 
+def command_emulate(args: argparse.Namespace) -> int:
+    from piezod.emulate_cli import command_emulate as run
+
+    return run(args)
+
+
 # --- the parser ------------------------------------------------------------------------------------
 
 
@@ -255,6 +318,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_plan_arguments(plan)
     plan.set_defaults(handler=command_plan)
+
+    emulate = commands.add_parser(
+        "emulate",
+        help="run a fake driver board (a pty speaking slcan by default)",
+        description="A fake driver board: the protocol's board side moving a simulated robot. By default it "
+        "creates a pty speaking slcan (LAWICEL), as a USB-CAN adapter with the board behind it, and prints "
+        "the pty's path. Stops cleanly on Ctrl-C or SIGTERM.",
+    )
+    from piezod.emulate_cli import add_arguments as add_emulate_arguments
+
+    add_emulate_arguments(emulate)
+    emulate.set_defaults(handler=command_emulate)
 
     paper = commands.add_parser("paper", help="reproduce the paper's Table 1, Fig. 4 and Fig. 5")
     figures = paper.add_subparsers(dest="figure", metavar="WHAT", required=True)

@@ -5,7 +5,10 @@
     │   ├── ExpressionError        an expression string that cannot be parsed or is not allowed
     │   ├── CurveError             a curve that violates the method's requirements
     │   └── ParameterError         a planning parameter out of range (ε, α, m, s, start, ...)
-    └── PlanningError              the planner could not do its work (for example, too large)
+    ├── PlanningError              the planner could not do its work (for example, too large)
+    └── LinkError                  a link to a driver board failed or was misused
+        ├── LinkClosedError        the link is closed (or was closed while waiting)
+        └── LinkLostError          the device went away: unplugged, port closed, bus error
 
 Errors of the libraries underneath are translated where piezod calls them,
 with ``raise ... from err``; HTTP status codes are chosen only in ``piezod.api``.
@@ -40,3 +43,15 @@ class ParameterError(InputError):
 
 class PlanningError(PiezodError):
     """The planner could not complete its work for a reason other than bad input."""
+
+
+class LinkError(PiezodError):
+    """A link to a driver board failed; the message says which link and why."""
+
+
+class LinkClosedError(LinkError):
+    """The link is not open, or was closed while an operation waited on it."""
+
+
+class LinkLostError(LinkError):
+    """The device behind the link went away; ``open()`` may be called again to reconnect."""

@@ -481,8 +481,8 @@ static pz_feed_result finish_frame(pz_stream *s, uint8_t *node, pz_message *msg)
     uint8_t bad = s->bad;
     s->len = 0;
     s->bad = 0;
-    if (bad || len == 0)
-        return PZ_FEED_NONE; /* an empty frame is a sender's flush */
+    if (bad || len == 0 || (len == 1 && s->buf[0] == 0x00u))
+        return PZ_FEED_NONE; /* an empty frame, or the 0x00 of 0x00 END END: a sender's resync */
     rc = pz_serial_decode_frame(s->buf, len, node, msg);
     if (rc == PZ_OK) {
         s->frames++;

@@ -1,0 +1,121 @@
+"""``piezod emulate``: a fake driver board in its own process, on a real or pretend transport.
+
+By default it is a USB-CAN adapter: it creates a pty speaking slcan with the board behind
+it and prints the pty's path, for python-can's ``slcan`` interface. ``--serial-pty`` does the
+same with the serial framing; ``--link`` puts the board on an existing bus or port.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+from pathlib import Path
+
+from firmware_protocol import BoardConfig
+from piezod.emulator.board import Emulator, EmulatorConfig
+from piezod.emulator.motion import MotionConfig
+from piezod.errors import InputError
+from piezod.links import FaultConfig, LinkSpec, create_link
+from piezod.links.base import Link
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    where = parser.add_argument_group("transport (default: a pty speaking slcan, like a CANable)")
+    where.add_argument("--link", metavar="SPEC", help="socketcan:vcan0, virtual:bus, slcan:/dev/ttyACM0, serial:URL …")
+    where.add_argument("--serial-pty", action="store_true", help="a pty speaking the serial framing")
+    where.add_argument("--bitrate", type=int, help="CAN bit rate for --link (e.g. 500000)")
+    where.add_argument("--baud", type=int, default=115_200, help="baud rate for --link serial:URL (default 115200)")
+    board = parser.add_argument_group("board")
+    board.add_argument("--node", type=int, default=1, help="node id, 0-30 (default 1)")
+    board.add_argument("--sectors", type=int, default=3, help="electrode sectors m (default 3)")
+    board.add_argument("--queue", type=int, default=64, help="queue capacity (default 64)")
+    board.add_argument("--watchdog-ms", type=int, default=500, help="watchdog time T (default 500 ms)")
+    board.add_argument("--max-amplitude", type=float, default=60.0, help="largest amplitude accepted, V (default 60)")
+    robot = parser.add_argument_group("robot")
+    robot.add_argument("--alpha", type=float, default=0.0, help="angle of sector 1, degrees (default 0)")
+    robot.add_argument("--speed", type=float, nargs="+", default=[200.0],
+                       help="µm/s at 40 V, 25 kHz: one value or one per sector (default 200)")  # fmt: skip
+    robot.add_argument("--start", type=float, nargs=2, default=[0.0, 0.0], metavar=("X", "Y"), help="start, µm")
+    robot.add_argument("--speed-scatter", type=float, default=0.0, help="relative σ of each segment's speed")
+    robot.add_argument("--direction-scatter", type=float, default=0.0, help="σ of each segment's direction, degrees")
+    robot.add_argument("--slip", type=float, default=0.0, help="σ of a random slip per segment, µm")
+    robot.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    run = parser.add_argument_group("running")
+    run.add_argument("--execution-speed", type=float, default=1.0, help="run segments this many times faster")
+    run.add_argument("--log", type=Path, help="write every executed segment to this CSV file")
+    run.add_argument("--drop", type=float, default=0.0, help="drop this fraction of the frames it sends")
+    run.add_argument("--quiet", action="store_true", help="no status line each second")
+
+
+def build(args: argparse.Namespace) -> tuple[Emulator, Link, str]:
+    if not 0 <= args.node <= 30:
+        raise InputError(f"--node must be from 0 to 30, not {args.node}")
+    config = EmulatorConfig(
+        node_id=args.node,
+        board=BoardConfig(
+            sectors=args.sectors,
+            queue_capacity=args.queue,
+            watchdog_ms=args.watchdog_ms,
+            max_amplitude_v=args.max_amplitude,
+            has_position=True,
+        ),
+        motion=MotionConfig(
+            sectors=args.sectors,
+            alpha_deg=args.alpha,
+            speed_um_s=tuple(args.speed),
+            speed_scatter=args.speed_scatter,
+            direction_scatter_deg=args.direction_scatter,
+            slip_um=args.slip,
+            seed=args.seed,
+        ),
+        execution_speed=args.execution_speed,
+        start_um=(args.start[0], args.start[1]),
+        log_path=args.log,
+    )
+    faults = FaultConfig(drop=args.drop, seed=args.seed)
+    link: Link
+    if args.link:
+        spec = LinkSpec.parse(args.link)
+        if spec.kind == "serial":
+            link = create_link(spec, side="board", baudrate=args.baud, faults=faults)
+        else:
+            link = create_link(spec, side="board", bitrate=args.bitrate, node_ids=[args.node], faults=faults)
+        description = f"on {spec}"
+    elif args.serial_pty:
+        from piezod.links.pty import PtySerialLink
+
+        link = PtySerialLink(faults=faults)
+        description = "serial framing on {path} (pyserial: serial:{path})"
+    else:
+        from piezod.emulator.slcan_adapter import SlcanAdapterLink
+
+        link = SlcanAdapterLink(node_ids=[args.node], faults=faults)
+        description = "slcan adapter on {path} (python-can: interface='slcan', channel='{path}')"
+    return Emulator(link, config), link, description
+
+
+async def serve(args: argparse.Namespace) -> int:
+    emulator, link, description = build(args)
+    loop = asyncio.get_running_loop()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(signum, emulator.stop)
+    task = loop.create_task(emulator.run())
+    started = loop.create_task(emulator.started.wait())
+    await asyncio.wait({task, started}, return_when=asyncio.FIRST_COMPLETED)
+    if task.done():
+        task.result()  # opening the link failed: raise its error
+        return 1
+    path = getattr(link, "path", None)
+    print(f"piezod emulator: board {args.node}, " + description.format(path=path), flush=True)
+    while not task.done():
+        await asyncio.wait({task}, timeout=1.0)
+        if not args.quiet and not task.done():
+            print(emulator.status_line(), flush=True)
+    task.result()
+    print(f"piezod emulator: stopped after {emulator.executed} segments", flush=True)
+    return 0
+
+
+def command_emulate(args: argparse.Namespace) -> int:
+    return asyncio.run(serve(args))

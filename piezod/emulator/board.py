@@ -1,0 +1,275 @@
+"""The fake driver board: firmware_protocol's board session, executed in real time, moving a robot.
+
+It runs on the far side of any link, exactly as a board would: the same protocol code,
+board side. Segments execute back to back at their scheduled times (so timing errors
+never accumulate), faster than real time by ``execution_speed`` for tests; the robot's
+true position is integrated as a camera would see it; every segment executed is logged.
+Faults can be injected: over-current, an open sector, a spontaneous reset.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import math
+import random
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from firmware_protocol import BoardConfig, BoardSession, BoardState, FaultCode, Segment
+from piezod.emulator.motion import MotionConfig, MotionModel
+from piezod.errors import LinkError, LinkLostError
+from piezod.links.base import Link
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    node_id: int = 1
+    board: BoardConfig = field(default_factory=lambda: BoardConfig(has_position=True))
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    #: how many times faster than real time segments execute (motion is computed in their real duration)
+    execution_speed: float = 1.0
+    start_um: tuple[float, float] = (0.0, 0.0)
+    #: sectors with a broken electrode: exciting one raises OPEN_SECTOR
+    open_sectors: frozenset[int] = frozenset()
+    boot_id: int | None = None  # random when not given
+    log_path: Path | None = None  # CSV of every segment executed, written as they end
+
+
+@dataclass(frozen=True)
+class Execution:
+    """One segment as the board executed it."""
+
+    seq: int
+    sector: int
+    amplitude_v: float
+    frequency_hz: int
+    duration_us: int
+    started_at: float  # loop time
+    start_um: tuple[float, float]
+    end_um: tuple[float, float]
+    completed: bool  # False: cut short by STOP, ESTOP, a fault or a reset
+    boot_id: int
+
+
+LOG_FIELDS = (
+    "seq", "sector", "amplitude_v", "frequency_hz", "duration_us", "started_at",
+    "start_x_um", "start_y_um", "end_x_um", "end_y_um", "completed", "boot_id",
+)  # fmt: skip
+
+
+@dataclass
+class _Running:
+    segment: Segment
+    resumed_at: float  # loop time the current stretch of excitation began
+    done_us: float  # excitation already delivered before that
+    velocity: tuple[float, float]  # µm/s
+    slip: tuple[float, float]
+    start_um: tuple[float, float]
+    started_at: float
+    paused: bool = False
+
+
+class Emulator:
+    """A driver board on ``link``; ``await run()`` until ``stop()``."""
+
+    def __init__(self, link: Link, config: EmulatorConfig | None = None) -> None:
+        self.link = link
+        self.config = config or EmulatorConfig()
+        self.motion = MotionModel(self.config.motion)
+        # boot ids must differ between runs, seed or not, or a restart would not look like a reset
+        self._boot_ids = random.SystemRandom()
+        boot_id = self.config.boot_id if self.config.boot_id is not None else self._boot_ids.randrange(1, 0x10000)
+        self.board = BoardSession(self.config.board, boot_id)
+        self._position = self.config.start_um
+        self._running: _Running | None = None
+        self._last_end: float = -math.inf
+        self._starved = True
+        self.log: list[Execution] = []
+        self.executed = 0
+        self.resets = 0
+        self._stopping = asyncio.Event()
+        self._log_file: IO[str] | None = None
+        self._log_writer: csv.DictWriter[str] | None = None
+        self.started = asyncio.Event()
+
+    # --- what the robot does ------------------------------------------------------------------------
+
+    @property
+    def position_um(self) -> tuple[float, float]:
+        """The robot's true position now, mid-segment included."""
+        return self._position_at(asyncio.get_running_loop().time())
+
+    def _position_at(self, now: float) -> tuple[float, float]:
+        run = self._running
+        if run is None:
+            return self._position
+        done = run.done_us if run.paused else run.done_us + (now - run.resumed_at) * 1e6 * self.config.execution_speed
+        done_s = min(done, run.segment.duration_us) / 1e6
+        return run.start_um[0] + run.velocity[0] * done_s, run.start_um[1] + run.velocity[1] * done_s
+
+    def _advance(self, now: float) -> None:
+        """Execute segments up to ``now``: finish those whose time is up, start the next."""
+        speed = self.config.execution_speed
+        while True:
+            head = self.board.current_segment()
+            run = self._running
+            if run is not None and (head is None or head.seq != run.segment.seq):
+                queued = self.board.queue[0].seq if self.board.queue else None
+                if self.board.state is BoardState.HOLD and queued == run.segment.seq:
+                    if not run.paused:  # HOLD: keep what was done, continue on RESUME
+                        run.done_us += (now - run.resumed_at) * 1e6 * speed
+                        run.paused = True
+                    return
+                self._end(run, now, completed=False)  # STOP, ESTOP, a fault: cut short
+                continue
+            if head is None:
+                self._starved = self._running is None  # the queue ran dry: the next one starts when it comes
+                return
+            if run is None:
+                # back to back from the last one's end, unless the queue ran dry in between
+                start = now if self._starved else self._last_end
+                self._starved = False
+                if head.sector in self.config.open_sectors:
+                    self.board.raise_fault(FaultCode.OPEN_SECTOR, now)
+                    continue
+                velocity, slip = self.motion.segment_motion(head.sector, head.amplitude_v, head.frequency_hz)
+                run = self._running = _Running(head, start, 0.0, velocity, slip, self._position, start)
+            elif run.paused:  # RESUME
+                run.paused = False
+                run.resumed_at = now
+            end = run.resumed_at + (run.segment.duration_us - run.done_us) / 1e6 / speed
+            if end > now:
+                return
+            self._end(run, end, completed=True)
+
+    def _end(self, run: _Running, at: float, *, completed: bool) -> None:
+        position = self._position_at(at)
+        if completed:
+            position = (position[0] + run.slip[0], position[1] + run.slip[1])
+        self._running = None
+        self._position = position
+        self._last_end = at
+        entry = Execution(
+            run.segment.seq, run.segment.sector, run.segment.amplitude_v, run.segment.frequency_hz,
+            run.segment.duration_us, run.started_at, run.start_um, position, completed, self.board.boot_id,
+        )  # fmt: skip
+        self.log.append(entry)
+        if completed:
+            self.executed += 1
+            self.board.segment_finished(run.segment.seq, at)
+        if self._log_writer is not None:
+            self._log_writer.writerow(
+                {
+                    "seq": entry.seq,
+                    "sector": entry.sector,
+                    "amplitude_v": entry.amplitude_v,
+                    "frequency_hz": entry.frequency_hz,
+                    "duration_us": entry.duration_us,
+                    "started_at": f"{entry.started_at:.6f}",
+                    "start_x_um": f"{entry.start_um[0]:.6f}",
+                    "start_y_um": f"{entry.start_um[1]:.6f}",
+                    "end_x_um": f"{entry.end_um[0]:.6f}",
+                    "end_y_um": f"{entry.end_um[1]:.6f}",
+                    "completed": int(entry.completed),
+                    "boot_id": entry.boot_id,
+                }
+            )
+
+    # --- faults ---------------------------------------------------------------------------------------
+
+    def inject_fault(self, code: FaultCode, *, persistent: bool = True) -> None:
+        """A hardware fault now (over-current, ...): excitation off, FAULT sent; ``persistent`` until cleared."""
+        self.board.raise_fault(code, asyncio.get_running_loop().time(), persistent=persistent)
+
+    def clear_fault_condition(self, code: FaultCode) -> None:
+        self.board.set_condition(code, False)
+
+    def reset(self) -> None:
+        """A spontaneous reset: a new boot id, the queue lost, excitation off; the robot stays where it is."""
+        now = asyncio.get_running_loop().time()
+        if self._running is not None:
+            self._end(self._running, now, completed=False)
+        old = self.board.boot_id
+        boot_id = old
+        while boot_id == old:
+            boot_id = self._boot_ids.randrange(1, 0x10000)
+        self.board = BoardSession(self.config.board, boot_id)
+        self.resets += 1
+
+    # --- the loop -----------------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        self._stopping.set()
+
+    async def run(self) -> None:
+        """Serve the link until ``stop()``; a lost link is reopened every second."""
+        loop = asyncio.get_running_loop()
+        self._open_log()
+        try:
+            await self.link.open()
+            self.started.set()
+            while not self._stopping.is_set():
+                try:
+                    await self._serve(loop)
+                except LinkLostError as err:
+                    print(f"piezod emulator: {err}; reconnecting", file=sys.stderr)
+                    await self._reopen()
+        finally:
+            await self.link.close()
+            if self._log_file is not None:
+                self._log_file.close()
+
+    async def _reopen(self) -> None:
+        while not self._stopping.is_set():
+            try:
+                await asyncio.wait_for(self._stopping.wait(), 1.0)
+                return
+            except TimeoutError:
+                pass
+            try:
+                await self.link.open()
+                return
+            except LinkError:
+                continue
+
+    async def _serve(self, loop: asyncio.AbstractEventLoop) -> None:
+        node = self.config.node_id
+        while not self._stopping.is_set():
+            now = loop.time()
+            self._advance(now)
+            self.board.set_position(*self._position_at(now))
+            self.board.tick(now)
+            for message in self.board.outgoing():
+                await self.link.send(message, node)
+            wake = min(self.board.next_deadline(), now + 0.05)
+            if self._running is not None and not self._running.paused:
+                run = self._running
+                wake = min(
+                    wake, run.resumed_at + (run.segment.duration_us - run.done_us) / 1e6 / self.config.execution_speed
+                )
+            received = await self.link.receive(max(0.0, wake - loop.time()))
+            while received is not None:
+                if received.node_id == node or received.node_id == 31:
+                    self.board.receive(received.message, loop.time())
+                received = self.link.receive_nowait()
+
+    def _open_log(self) -> None:
+        path = self.config.log_path
+        if path is None:
+            return
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._log_file = path.open("w", newline="", buffering=1)
+        self._log_writer = csv.DictWriter(self._log_file, fieldnames=LOG_FIELDS)
+        self._log_writer.writeheader()
+
+    def status_line(self) -> str:
+        b = self.board
+        x, y = self.position_um
+        return (
+            f"node {self.config.node_id} {b.state.name:<7} boot {b.boot_id:#06x} queue {len(b.queue):>3}/"
+            f"{b.config.queue_capacity} done {b.done_seq:>4} executed {self.executed:>7} "
+            f"at ({x:.3f}, {y:.3f}) µm rx {self.link.stats.frames_received} tx {self.link.stats.frames_sent}"
+        )

@@ -1,0 +1,125 @@
+"""Run a plan on the emulator, in process: what the robot would really do with its segments.
+
+A minimal host (firmware_protocol's HostSession on an in-memory link) streams the
+plan's segments to an emulated board and returns the true path it drove. It serves
+``piezod plan --emulate`` and the accuracy tests.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from firmware_protocol import BoardConfig, HostSession, Start, Stop
+from firmware_protocol.session import CommandConfirmed, StreamAborted
+
+from piezod.emulator.board import Emulator, EmulatorConfig, Execution
+from piezod.emulator.motion import MotionConfig
+from piezod.errors import PlanningError
+from piezod.links.loopback import LoopbackLink
+from piezod.planning.plan import Plan
+from piezod.segments import Calibration, ShortLeg, plan_segments
+
+NODE = 1
+
+
+@dataclass(frozen=True)
+class Trial:
+    """What the emulated robot did with a plan."""
+
+    path_um: NDArray[np.float64]  # (n + 1, 2): the start, then the end of every segment executed
+    executions: tuple[Execution, ...]
+    segments: int
+    short_legs: tuple[ShortLeg, ...]
+
+
+def motion_for(calibration: Calibration) -> MotionConfig:
+    """A noise-free robot that moves exactly as the calibration says."""
+    return MotionConfig(
+        sectors=calibration.sectors,
+        alpha_deg=calibration.alpha_deg,
+        speed_um_s=calibration.speeds,
+        reference_amplitude_v=calibration.reference_amplitude_v,
+        reference_frequency_hz=calibration.reference_frequency_hz,
+        resonance_hz=calibration.resonance_hz,
+        quality_factor=calibration.quality_factor,
+        threshold_v=min(5.0, calibration.amplitude_v / 2),
+    )
+
+
+async def run_trial(
+    plan: Plan,
+    calibration: Calibration,
+    *,
+    motion: MotionConfig | None = None,
+    execution_speed: float = 200.0,
+    timeout_s: float = 600.0,
+) -> Trial:
+    if plan.start_point is None:
+        raise PlanningError("the plan has no legs to run")
+    host_link, board_link = LoopbackLink.pair("trial")
+    emulator = Emulator(
+        board_link,
+        EmulatorConfig(
+            node_id=NODE,
+            board=BoardConfig(sectors=calibration.sectors, queue_capacity=128, has_position=True),
+            motion=motion or motion_for(calibration),
+            execution_speed=execution_speed,
+            start_um=plan.start_point,
+        ),
+    )
+    serving = asyncio.ensure_future(emulator.run())
+    await emulator.started.wait()
+    await host_link.open()
+    short: list[ShortLeg] = []
+    specs = plan_segments(plan, calibration, short)
+    session = HostSession(NODE)
+    loop = asyncio.get_running_loop()
+    session.connect(loop.time())
+    sent, last, started, exhausted, stopped = 0, None, False, False, False
+    deadline = loop.time() + timeout_s
+    try:
+        while loop.time() < deadline:
+            for message in session.outgoing():
+                await host_link.send(message, NODE)
+            received = await host_link.receive(0.002)
+            while received is not None:
+                for event in session.receive(received.message, loop.time()):
+                    if isinstance(event, StreamAborted):
+                        raise PlanningError(f"the emulated board stopped the job: {event.reason}")
+                    if isinstance(event, CommandConfirmed) and event.command is Stop:
+                        stopped = True
+                received = host_link.receive_nowait()
+            session.tick(loop.time())
+            while not exhausted and session.window() > 0:
+                spec = next(specs, None)
+                if spec is None:
+                    exhausted = True
+                    break
+                last = session.send_segment(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, loop.time())
+                sent += 1
+            if session.ready and not started and (sent or exhausted):
+                session.command(Start, loop.time())
+                started = True
+            if exhausted and (last is None or session.done_seq == last):
+                if not stopped and session.ready:
+                    session.command(Stop, loop.time())
+                    stopped = True
+                break
+        else:
+            raise PlanningError(f"the emulated run did not finish within {timeout_s:g} s")
+    finally:
+        emulator.stop()
+        await serving
+        await host_link.close()
+    executions = tuple(e for e in emulator.log if e.completed)
+    path = np.array([plan.start_point] + [e.end_um for e in executions], dtype=np.float64)
+    return Trial(path, executions, sent, tuple(short))
+
+
+def emulate_plan(plan: Plan, calibration: Calibration, **options: object) -> Trial:
+    """``run_trial`` for callers without a loop of their own."""
+    return asyncio.run(run_trial(plan, calibration, **options))  # type: ignore[arg-type]

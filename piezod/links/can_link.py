@@ -1,0 +1,131 @@
+"""Messages over CAN through python-can: any interface it supports, chosen by name.
+
+``socketcan`` on a lab machine, ``virtual`` in-process, ``slcan`` over a serial port or
+pty (a CANable-style USB adapter, or the emulator's), ``pcan``, ``kvaser``, … python-can's
+Notifier reads on the loop (or on its own thread for buses without a file descriptor)
+into an asyncio reader; frames are sent without blocking the loop. python-can's errors
+are translated into LinkError here, at the edge that calls it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Iterable
+from typing import Any
+
+from firmware_protocol import Direction, RemoteProtocolError, decode_can
+from firmware_protocol.can_codec import BROADCAST_NODE, NODE_MASK
+from piezod.errors import LinkError, LinkLostError
+from piezod.links.base import Frame, Link
+
+
+class CanLink(Link):
+    """A python-can bus as a link to boards (``side="host"``) or to the host (``side="board"``)."""
+
+    kind = "can"
+
+    def __init__(
+        self,
+        interface: str,
+        channel: str,
+        *,
+        bitrate: int | None = None,
+        node_ids: Iterable[int] | None = None,
+        side: str = "host",
+        bus_options: dict[str, Any] | None = None,
+        name: str | None = None,
+        **options: Any,
+    ) -> None:
+        super().__init__(name or f"{interface}:{channel}", **options)
+        if side not in ("host", "board"):
+            raise LinkError(f"side must be 'host' or 'board', not {side!r}")
+        self.interface = interface
+        self.channel = channel
+        self.bitrate = bitrate
+        self.node_ids = sorted(set(node_ids)) if node_ids is not None else None
+        self.side = side
+        self.bus_options = dict(bus_options or {})
+        self._bus: Any = None
+        self._notifier: Any = None
+        self._reader: Any = None
+        self._pump: asyncio.Task[None] | None = None
+
+    def _filters(self) -> list[dict[str, int]] | None:
+        """Receive filters on the node id bits: the host hears its boards, a board its node and broadcasts."""
+        if self.node_ids is None:
+            return None
+        nodes = list(self.node_ids) + ([BROADCAST_NODE] if self.side == "board" else [])
+        return [{"can_id": node, "can_mask": NODE_MASK, "extended": False} for node in nodes]
+
+    async def _open_transport(self) -> None:
+        import can
+
+        options = dict(self.bus_options)
+        if self.bitrate is not None:
+            options["bitrate"] = self.bitrate
+        loop = asyncio.get_running_loop()
+        try:
+            # creating a bus may block (slcan opens and configures a port): off the loop
+            self._bus = await loop.run_in_executor(
+                None,
+                lambda: can.Bus(interface=self.interface, channel=self.channel, can_filters=self._filters(), **options),
+            )
+        except (can.CanError, OSError, ValueError, ImportError) as err:
+            raise LinkError(f"cannot open CAN {self.interface} channel {self.channel!r}: {err}") from err
+        self._reader = can.AsyncBufferedReader()
+        self._notifier = can.Notifier(self._bus, [self._reader, _error_listener(self, loop)], timeout=0.1, loop=loop)
+        self._pump = loop.create_task(self._read_frames(), name=f"{self.name} reader")
+
+    async def _read_frames(self) -> None:
+        wanted = Direction.BOARD_TO_HOST if self.side == "host" else Direction.HOST_TO_BOARD
+        async for frame in self._reader:
+            if frame.is_error_frame or frame.is_remote_frame or frame.is_extended_id:
+                continue
+            self.stats.bytes_received += len(frame.data)
+            try:
+                node_id, message = decode_can(frame.arbitration_id, bytes(frame.data))
+            except RemoteProtocolError:
+                self.stats.decode_errors += 1
+                continue
+            if message.DIRECTION is wanted:
+                self._deliver(node_id, message)
+
+    async def _close_transport(self) -> None:
+        if self._pump is not None:
+            self._pump.cancel()
+            self._pump = None
+        if self._notifier is not None:
+            self._notifier.stop(timeout=1.0)
+            self._notifier = None
+        if self._bus is not None:
+            bus, self._bus = self._bus, None
+            with contextlib.suppress(Exception):  # the device may already be gone; nothing left to release
+                await asyncio.get_running_loop().run_in_executor(None, bus.shutdown)
+
+    def _transmit(self, frame: Frame) -> None:
+        import can
+
+        arbitration_id, data = frame
+        if self._bus is None:
+            raise LinkLostError(f"link {self.name} has no bus")
+        try:
+            self._bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False), timeout=0.05)
+        except can.CanOperationError as err:
+            self._lost(err)
+            raise LinkLostError(f"link {self.name}: cannot send: {err}") from err
+        self.stats.bytes_sent += len(data)
+
+
+def _error_listener(link: CanLink, loop: asyncio.AbstractEventLoop) -> Any:
+    """A python-can listener that turns an error in its reader into a lost link, on the loop's thread."""
+    import can
+
+    class ErrorListener(can.Listener):  # type: ignore[misc]
+        def on_message_received(self, msg: can.Message) -> None:
+            pass
+
+        def on_error(self, exc: Exception) -> None:
+            loop.call_soon_threadsafe(link._lost, exc)
+
+    return ErrorListener()

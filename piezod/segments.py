@@ -1,0 +1,202 @@
+"""From legs to segments: each leg becomes timed sector commands from the robot's calibration.
+
+duration = length / speed, quantised to the protocol's 1 µs with the rounding error
+carried forward per sector (what one sector's segment lost or gained is made up in that
+sector's next one), so it never accumulates along a job; legs longer than a segment may
+last are split. Segments are produced lazily: a job of 10⁶ segments is never built in
+memory at once. Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+
+from firmware_protocol import MAX_AMPLITUDE_V, MAX_FREQUENCY_HZ, MAX_SEGMENT_DURATION_US
+from piezod.errors import ParameterError
+from piezod.planning.plan import Plan
+from piezod.validation import finite_number
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """How a robot moves: what piezod needs to turn a leg into an excitation of known length.
+
+    ``speed_um_s`` is each sector's speed at the reference excitation. The excitation used
+    is ``amplitude_v`` at ``frequency_hz``; speed scales in proportion to the amplitude
+    and with the plate's resonance (centre ``resonance_hz``, quality factor
+    ``quality_factor``) relative to the reference frequency: the emulator's law.
+    """
+
+    sectors: int = 3
+    alpha_deg: float = 0.0
+    speed_um_s: tuple[float, ...] = (200.0,)
+    reference_amplitude_v: float = 40.0
+    reference_frequency_hz: float = 25_000.0
+    amplitude_v: float = 40.0
+    frequency_hz: int = 25_000
+    resonance_hz: float = 25_000.0
+    quality_factor: float = 8.0
+    min_duration_us: int = 1
+    max_duration_us: int = MAX_SEGMENT_DURATION_US
+    dead_time_us: int = 0  # the board's switching time between segments (time only, no motion)
+    speeds: tuple[float, ...] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.sectors, bool) or not isinstance(self.sectors, int) or not 2 <= self.sectors <= 12:
+            raise ParameterError(f"sectors must be from 2 to 12, not {self.sectors!r}", field="sectors")
+        finite_number(self.alpha_deg, "alpha_deg", ParameterError)
+        raw = (self.speed_um_s,) if isinstance(self.speed_um_s, int | float) else tuple(self.speed_um_s)
+        speeds = tuple(finite_number(v, "speed_um_s", ParameterError) for v in raw)
+        if len(speeds) == 1:
+            speeds *= self.sectors
+        if len(speeds) != self.sectors or min(speeds) <= 0:
+            raise ParameterError(
+                f"speed_um_s needs one speed > 0 or one per sector ({self.sectors}), not {self.speed_um_s!r}",
+                field="speed_um_s",
+            )
+        amplitude = finite_number(self.amplitude_v, "amplitude_v", ParameterError)
+        if not 0 < amplitude <= MAX_AMPLITUDE_V:
+            raise ParameterError(
+                f"amplitude_v must be > 0 and ≤ {MAX_AMPLITUDE_V} V, not {amplitude:g}", field="amplitude_v"
+            )
+        if abs(round(amplitude * 10) - amplitude * 10) > 1e-6:  # the protocol's 0.1 V steps
+            raise ParameterError(f"amplitude_v must be a multiple of 0.1 V, not {amplitude:g}", field="amplitude_v")
+        frequency = finite_number(self.frequency_hz, "frequency_hz", ParameterError)
+        if frequency != int(frequency) or not 1 <= frequency <= MAX_FREQUENCY_HZ:
+            raise ParameterError(
+                f"frequency_hz must be a whole number of Hz from 1 to {MAX_FREQUENCY_HZ}, not {frequency:g}",
+                field="frequency_hz",
+            )
+        for name in ("reference_amplitude_v", "reference_frequency_hz", "resonance_hz", "quality_factor"):
+            if finite_number(getattr(self, name), name, ParameterError) <= 0:
+                raise ParameterError(f"{name} must be > 0", field=name)
+        if not 1 <= self.min_duration_us <= self.max_duration_us <= MAX_SEGMENT_DURATION_US:
+            raise ParameterError(
+                f"durations must satisfy 1 ≤ min_duration_us ≤ max_duration_us ≤ {MAX_SEGMENT_DURATION_US} µs",
+                field="max_duration_us",
+            )
+        if self.dead_time_us < 0:
+            raise ParameterError("dead_time_us must be ≥ 0", field="dead_time_us")
+        object.__setattr__(self, "speeds", speeds)
+        object.__setattr__(self, "frequency_hz", int(frequency))
+        object.__setattr__(self, "amplitude_v", round(amplitude, 1))
+
+    def _resonance(self, frequency_hz: float) -> float:
+        ratio = frequency_hz / self.resonance_hz
+        return 1.0 / math.sqrt(1.0 + self.quality_factor**2 * (ratio - 1.0 / ratio) ** 2)
+
+    def speed(self, sector: int) -> float:
+        """µm/s of ``sector`` at the excitation used."""
+        return (
+            self.speeds[sector - 1]
+            * (self.amplitude_v / self.reference_amplitude_v)
+            * self._resonance(self.frequency_hz)
+            / self._resonance(self.reference_frequency_hz)
+        )
+
+    def direction_deg(self, sector: int) -> float:
+        return self.alpha_deg + 360.0 / self.sectors * (sector - 1)
+
+
+@dataclass(frozen=True)
+class SegmentSpec:
+    """One segment to send: sector, excitation, duration; and the leg it belongs to."""
+
+    sector: int
+    amplitude_v: float
+    frequency_hz: int
+    duration_us: int
+    leg: int  # 1-based index of the leg
+
+
+@dataclass(frozen=True)
+class ShortLeg:
+    """A leg whose duration is below the calibration's minimum segment: reported, not dropped."""
+
+    leg: int
+    length_um: float
+    duration_us: float
+
+
+@dataclass(frozen=True)
+class SegmentSummary:
+    count: int
+    duration_s: float  # excitation plus dead time
+    end_um: tuple[float, float]  # where the robot should end up, from the segments' quantised durations
+    short_legs: tuple[ShortLeg, ...]
+
+
+def check_plan_fits(plan: Plan, calibration: Calibration) -> None:
+    """The plan must be made for this robot: the same sectors and angles."""
+    s = plan.settings
+    if s.sectors != calibration.sectors:
+        raise ParameterError(f"the plan has {s.sectors} sectors but the robot {calibration.sectors}", field="sectors")
+    if not math.isclose((s.alpha_deg - calibration.alpha_deg) % 360.0, 0.0, abs_tol=1e-9) and not math.isclose(
+        (s.alpha_deg - calibration.alpha_deg) % 360.0, 360.0, abs_tol=1e-9
+    ):
+        raise ParameterError(
+            f"the plan was made for α = {s.alpha_deg:g}° but the robot's sector 1 is at {calibration.alpha_deg:g}°",
+            field="alpha_deg",
+        )
+
+
+def leg_segments(
+    sectors: Sequence[int] | Iterable[int],
+    lengths_um: Sequence[float] | Iterable[float],
+    calibration: Calibration,
+    short_legs: list[ShortLeg] | None = None,
+) -> Iterator[SegmentSpec]:
+    """Segments for legs ``(sector, length)``, lazily, with the rounding error carried per sector.
+
+    A leg shorter than the minimum duration gives no segment: it is appended to
+    ``short_legs`` (when given) and its time carried, so the next leg of that sector makes
+    it up if it can.
+    """
+    carry = [0.0] * (calibration.sectors + 1)  # µs owed to (positive) or by each sector
+    max_us = calibration.max_duration_us
+    for index, (sector, length) in enumerate(zip(sectors, lengths_um, strict=True), start=1):
+        sector = int(sector)
+        exact_us = length / calibration.speed(sector) * 1e6 + carry[sector]
+        if exact_us < calibration.min_duration_us - 0.5:
+            if short_legs is not None:
+                short_legs.append(ShortLeg(index, float(length), exact_us - carry[sector]))
+            carry[sector] = exact_us
+            continue
+        pieces = max(1, math.ceil(exact_us / max_us))
+        total = round(exact_us)
+        carry[sector] = exact_us - total
+        base, extra = divmod(total, pieces)
+        for piece in range(pieces):
+            duration = base + (1 if piece < extra else 0)
+            if duration >= 1:
+                yield SegmentSpec(sector, calibration.amplitude_v, calibration.frequency_hz, duration, index)
+
+
+def plan_segments(
+    plan: Plan, calibration: Calibration, short_legs: list[ShortLeg] | None = None
+) -> Iterator[SegmentSpec]:
+    """The segments of a plan, lazily."""
+    check_plan_fits(plan, calibration)
+    return leg_segments(plan.sectors, plan.lengths, calibration, short_legs)
+
+
+def summarise(
+    specs: Iterable[SegmentSpec],
+    calibration: Calibration,
+    start_um: tuple[float, float],
+    short_legs: Sequence[ShortLeg] = (),
+) -> SegmentSummary:
+    """Count, duration and expected end point of segments (consumes the iterator)."""
+    x, y = start_um
+    count = 0
+    total_us = 0
+    for spec in specs:
+        count += 1
+        total_us += spec.duration_us + calibration.dead_time_us
+        distance = calibration.speed(spec.sector) * spec.duration_us / 1e6
+        angle = math.radians(calibration.direction_deg(spec.sector))
+        x += distance * math.cos(angle)
+        y += distance * math.sin(angle)
+    return SegmentSummary(count, total_us / 1e6, (x, y), tuple(short_legs))
