@@ -62,7 +62,9 @@ def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
     output.add_argument("--summary", action="store_true", help="print the summary without the table of legs")
     output.add_argument("--plot", metavar="FILE", help="draw the plan to FILE (.png, .svg or .pdf)")
     robot = parser.add_argument_group("emulation (--emulate: run the plan's segments on the built-in emulator)")
-    robot.add_argument("--emulate", action="store_true", help="drive a noise-free emulated robot and report its true path")
+    robot.add_argument(
+        "--emulate", action="store_true", help="drive a noise-free emulated robot and report its true path"
+    )
     robot.add_argument("--speed", type=float, default=200.0, help="robot speed at 40 V, 25 kHz, µm/s (default 200)")
     robot.add_argument("--amplitude", type=float, default=40.0, help="excitation amplitude, V (default 40)")
     robot.add_argument("--frequency", type=int, default=25_000, help="excitation frequency, Hz (default 25000)")
@@ -201,9 +203,11 @@ def command_plan(args: argparse.Namespace) -> int:
         if emulated is not None:
             e = emulated[1]
             u = UNITS[args.unit]
+            verdict = "inside the tube" if e["inside"] else "OUTSIDE the tube"
             print(
                 f"emulated: {e['segments']} segments, {e['duration_s']:.3f} s of motion; the true path strays at most "
-                f"{e['max_distance']:.6g} {u} from the curve (ε = {plan.settings.epsilon:g}), and ends "
+                f"{e['max_distance']:.6g} {u} from the curve (ε = {plan.settings.epsilon:g}, plus "
+                f"{e['rounding']:.2g} {u} for durations in whole µs): {verdict}; it ends "
                 f"{e['end_error']:.3g} {u} from the plan's end"
             )
             if e["short_legs"]:
@@ -212,7 +216,10 @@ def command_plan(args: argparse.Namespace) -> int:
         from piezod.plotting import plan_figure, save_figure
 
         executed = emulated[0] if emulated is not None else None
-        path = save_figure(plan_figure(curve, plan, unit=UNITS[args.unit], executed=executed), args.plot)
+        figure = plan_figure(
+            curve, plan, unit=UNITS[args.unit], executed=executed, executed_label="emulated (true path)"
+        )
+        path = save_figure(figure, args.plot)
         if not args.json:
             print(f"plot written to {path}")
     return 0
@@ -245,10 +252,15 @@ def emulate(plan: Plan, curve: Curve, args: argparse.Namespace) -> tuple[Any, di
     trial = emulate_plan(in_um, calibration)
     path = trial.path_um / scale
     report = check_path(curve, path[:-1], path[1:], plan.settings.epsilon)
+    # each sector's rounding to whole µs is carried, never summed: half a µs of motion per sector at most
+    rounding = calibration.sectors * 0.5e-6 * max(calibration.speed(j) for j in range(1, calibration.sectors + 1))
+    rounding /= scale
     summary = {
         "segments": trial.segments,
         "duration_s": sum(e.duration_us for e in trial.executions) / 1e6,
         "max_distance": report.max_distance,
+        "rounding": rounding,
+        "inside": bool(report.max_distance <= plan.settings.epsilon + rounding),
         "end": [float(path[-1, 0]), float(path[-1, 1])],
         "end_error": float(np.hypot(*(path[-1] - plan.ends[-1]))),
         "short_legs": len(trial.short_legs),

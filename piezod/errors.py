@@ -55,3 +55,11 @@ class LinkClosedError(LinkError):
 
 class LinkLostError(LinkError):
     """The device behind the link went away; ``open()`` may be called again to reconnect."""
+
+
+class TransmitBusyError(LinkError):
+    """The transport's transmit buffer is full for now (SocketCAN's ENOBUFS): try again shortly.
+
+    Raised by a link's transport and handled by the link itself, which retries until the
+    buffer drains or, after ``Link.busy_timeout_s``, declares the link lost.
+    """

@@ -58,8 +58,9 @@ def draw_plan(
     title: str | None = None,
     unit: str = "",
     executed: np.ndarray | None = None,
+    executed_label: str = "executed",
 ) -> None:
-    """Draw one plan on ``ax``: curve, tube, legs by sector, start and goal."""
+    """Draw one plan on ``ax``: curve, tube, legs by sector, start and goal, and the path executed if given."""
     epsilon = plan.settings.epsilon
     centre, upper, lower = tube_lines(curve, epsilon)
     outline = tube_outline(curve, epsilon)
@@ -78,7 +79,9 @@ def draw_plan(
         ys = np.column_stack((segments[:, :, 1], np.full(len(segments), np.nan))).ravel()
         ax.plot(xs, ys, color=colour, linewidth=1.4, label=f"sector {j} (γ = {angles[j - 1]:g}°)")
     if executed is not None and len(executed):
-        ax.plot(executed[:, 0], executed[:, 1], color="#ff00aa", linewidth=1.0, label="executed")
+        # dashed over the legs, so that where the two agree both stay visible
+        ax.plot(executed[:, 0], executed[:, 1], color="#4b0082", linewidth=0.8, linestyle=(0, (2, 2)),
+                marker=".", markersize=2.5, label=executed_label)  # fmt: skip
     if plan.start_point is not None:
         ax.plot(*plan.start_point, marker="o", color="#2ca02c", markersize=6, linestyle="none", label="start")
     goal = centre[-1]
@@ -111,9 +114,11 @@ def save_figure(figure: Figure, path: str | Path) -> Path:
     return target
 
 
-def plan_figure(curve: Curve, plan: Plan, *, unit: str = "", executed: np.ndarray | None = None) -> Figure:
+def plan_figure(
+    curve: Curve, plan: Plan, *, unit: str = "", executed: np.ndarray | None = None, executed_label: str = "executed"
+) -> Figure:
     figure = _figure(8, 6)
-    draw_plan(figure.add_subplot(), curve, plan, unit=unit, executed=executed)
+    draw_plan(figure.add_subplot(), curve, plan, unit=unit, executed=executed, executed_label=executed_label)
     return figure
 
 

@@ -132,7 +132,9 @@ def check_plan_fits(plan: Plan, calibration: Calibration) -> None:
     """The plan must be made for this robot: the same sectors and angles."""
     s = plan.settings
     if s.sectors != calibration.sectors:
-        raise ParameterError(f"the plan has {s.sectors} sectors but the robot {calibration.sectors}", field="sectors")
+        raise ParameterError(
+            f"the plan has {s.sectors} sectors but the robot has {calibration.sectors}", field="sectors"
+        )
     if not math.isclose((s.alpha_deg - calibration.alpha_deg) % 360.0, 0.0, abs_tol=1e-9) and not math.isclose(
         (s.alpha_deg - calibration.alpha_deg) % 360.0, 360.0, abs_tol=1e-9
     ):

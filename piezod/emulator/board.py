@@ -270,6 +270,6 @@ class Emulator:
         x, y = self.position_um
         return (
             f"node {self.config.node_id} {b.state.name:<7} boot {b.boot_id:#06x} queue {len(b.queue):>3}/"
-            f"{b.config.queue_capacity} done {b.done_seq:>4} executed {self.executed:>7} "
+            f"{b.config.queue_capacity} done {b.done_seq if self.executed else '-':>4} executed {self.executed:>7} "
             f"at ({x:.3f}, {y:.3f}) µm rx {self.link.stats.frames_received} tx {self.link.stats.frames_sent}"
         )

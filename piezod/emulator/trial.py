@@ -15,7 +15,6 @@ from numpy.typing import NDArray
 
 from firmware_protocol import BoardConfig, HostSession, Start, Stop
 from firmware_protocol.session import CommandConfirmed, StreamAborted
-
 from piezod.emulator.board import Emulator, EmulatorConfig, Execution
 from piezod.emulator.motion import MotionConfig
 from piezod.errors import PlanningError
@@ -99,7 +98,9 @@ async def run_trial(
                 if spec is None:
                     exhausted = True
                     break
-                last = session.send_segment(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, loop.time())
+                last = session.send_segment(
+                    spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, loop.time()
+                )
                 sent += 1
             if session.ready and not started and (sent or exhausted):
                 session.command(Start, loop.time())

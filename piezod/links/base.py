@@ -18,7 +18,7 @@ import math
 import random
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 from firmware_protocol import Message, can_id, encode_can
 from firmware_protocol.can_codec import encode_payload
 from firmware_protocol.capacity import SERIAL_BITS_PER_BYTE, can_frame_bits
-from piezod.errors import InputError, LinkClosedError, LinkError, LinkLostError
+from piezod.errors import InputError, LinkClosedError, LinkError, LinkLostError, TransmitBusyError
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,7 @@ class LinkStats:
     duplicated_by_faults: int = 0
     delayed_by_faults: int = 0
     reconnects: int = 0
+    transmit_busy: int = 0  # times the transport's transmit buffer was full and a frame had to wait
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -108,9 +109,10 @@ class WireModel:
         self.baud = baud
         self.time_factor = float(time_factor)
         self.buffer_frames = buffer_frames
-        self._queue: list[tuple[int, int, float, float, Callable[[], Any]]] = []
+        self._queue: list[tuple[int, int, float, float, Callable[[], Awaitable[None]]]] = []
         self._order = itertools.count()
         self._free_at = 0.0
+        self._space_at = 0.0
         self._wakeup: asyncio.Event | None = None
         self._space: asyncio.Event | None = None
         self._task: asyncio.Task[None] | None = None
@@ -127,14 +129,18 @@ class WireModel:
         assert self.baud is not None
         return len(encode_serial(message, node_id)) * SERIAL_BITS_PER_BYTE / self.baud / self.time_factor
 
-    async def transmit(self, priority: int, seconds: float, deliver: Callable[[], Any]) -> None:
+    async def transmit(self, priority: int, seconds: float, deliver: Callable[[], Awaitable[None]]) -> None:
         """Put a frame in the transmit buffer (waiting while it is full); ``deliver`` runs when its last bit is sent."""
         loop = asyncio.get_running_loop()
         rank = priority if self.bitrate is not None else 0  # CAN arbitrates; a UART sends in order
+        queued_at = loop.time()
         while len(self._queue) >= self.buffer_frames and not (self._queue and rank < min(q[0] for q in self._queue)):
             self._space = self._space or asyncio.Event()
             await self._space.wait()
-        heapq.heappush(self._queue, (rank, next(self._order), loop.time(), seconds, deliver))
+            # A sender kept waiting is ready the moment a place frees, on the wire's clock: the
+            # loop's late wake-ups (its timers round to a millisecond) must not show up as gaps.
+            queued_at = min(loop.time(), self._space_at)
+        heapq.heappush(self._queue, (rank, next(self._order), queued_at, seconds, deliver))
         if self._task is None or self._task.done():
             self._wakeup = asyncio.Event()
             self._task = loop.create_task(self._run(), name="wire model")
@@ -154,12 +160,13 @@ class WireModel:
                         return
                 continue
             _, _, queued_at, seconds, deliver = heapq.heappop(self._queue)
-            if self._space is not None:
-                self._space.set()
-                self._space = None
             # a frame starts when the wire is free or when it was queued, whichever is later:
             # late wake-ups of this task do not add up while the wire stays busy
             start = max(self._free_at, queued_at)
+            if self._space is not None:
+                self._space_at = start  # its place in the buffer is free from the moment it starts
+                self._space.set()
+                self._space = None
             self._free_at = start + seconds
             self.busy_s += seconds
             self.frames += 1
@@ -168,7 +175,8 @@ class WireModel:
             now = loop.time()
             if self._free_at - now > 0.0005:
                 await asyncio.sleep(self._free_at - now)
-            deliver()
+            await deliver()
+            await asyncio.sleep(0)  # let waiting senders refill the buffer before the next frame
 
 
 class TrafficRecorder:
@@ -213,6 +221,8 @@ class Link(ABC):
     """
 
     kind: ClassVar[str]
+    #: how long a frame may wait for a full transmit buffer before the link counts as lost
+    busy_timeout_s: float = 1.0
 
     def __init__(
         self,
@@ -317,23 +327,40 @@ class Link(ABC):
         if corrupt:
             frame = self._corrupt(frame, self._rng)
 
-        def deliver() -> None:
-            if frame is not None and self._open:
-                self._transmit(frame)
-            self.stats.frames_sent += 1
-
-        def deliver_later() -> None:
+        async def deliver_later() -> None:
             try:
-                deliver()
+                await self._put(frame)
             except LinkError as err:  # the sender has moved on: the link learns it instead
                 self._lost(err)
 
         if self.wire is not None:
             await self.wire.transmit(can_id(message.TYPE, node_id), self.wire.seconds(message, node_id), deliver_later)
         else:
-            deliver()
+            await self._put(frame)
         if self._recorder is not None:
             self._recorder.record(message, node_id, received=False)
+
+    async def _put(self, frame: Frame | None) -> None:
+        """Hand a frame (None: one the wire destroyed) to the transport, waiting while its buffer is full."""
+        loop = asyncio.get_running_loop()
+        deadline: float | None = None
+        while frame is not None and self._open:
+            try:
+                self._transmit(frame)
+                break
+            except TransmitBusyError as busy:
+                now = loop.time()
+                deadline = deadline if deadline is not None else now + self.busy_timeout_s
+                if now >= deadline:
+                    lost = LinkLostError(
+                        f"link {self.name}: the transmit buffer stayed full for {self.busy_timeout_s:g} s ({busy}); "
+                        "is the bus off, or no other node acknowledging frames?"
+                    )
+                    self._lost(lost)
+                    raise lost from busy
+                self.stats.transmit_busy += 1
+                await asyncio.sleep(0.001)
+        self.stats.frames_sent += 1
 
     async def receive(self, timeout: float | None = None) -> Received | None:
         """The next message that arrived, or None after ``timeout`` seconds.
@@ -418,4 +445,7 @@ class Link(ABC):
 
     @abstractmethod
     def _transmit(self, frame: Frame) -> None:
-        """Put one frame on the transport now; raise LinkLostError if the device is gone."""
+        """Put one frame on the transport now.
+
+        Raises LinkLostError if the device is gone, TransmitBusyError if its buffer is full for now.
+        """

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
+import socket
 from collections.abc import Iterable
 from typing import Any
 
 from firmware_protocol import Direction, RemoteProtocolError, decode_can
 from firmware_protocol.can_codec import BROADCAST_NODE, NODE_MASK
-from piezod.errors import LinkError, LinkLostError
+from piezod.errors import LinkError, LinkLostError, TransmitBusyError
 from piezod.links.base import Frame, Link
 
 
@@ -73,6 +75,7 @@ class CanLink(Link):
             )
         except (can.CanError, OSError, ValueError, ImportError) as err:
             raise LinkError(f"cannot open CAN {self.interface} channel {self.channel!r}: {err}") from err
+        _enlarge_receive_buffer(self._bus)
         self._reader = can.AsyncBufferedReader()
         self._notifier = can.Notifier(self._bus, [self._reader, _error_listener(self, loop)], timeout=0.1, loop=loop)
         self._pump = loop.create_task(self._read_frames(), name=f"{self.name} reader")
@@ -110,11 +113,30 @@ class CanLink(Link):
         if self._bus is None:
             raise LinkLostError(f"link {self.name} has no bus")
         try:
-            self._bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False), timeout=0.05)
+            self._bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False), timeout=0)
         except can.CanOperationError as err:
+            # SocketCAN: ENOBUFS while the interface's queue is full (txqueuelen, ~10 on can0), or
+            # no room in the socket's buffer; both clear as frames leave. Anything else is fatal.
+            if err.error_code in (errno.ENOBUFS, errno.EAGAIN) or str(err).startswith("Transmit buffer full"):
+                raise TransmitBusyError(str(err)) from err
             self._lost(err)
             raise LinkLostError(f"link {self.name}: cannot send: {err}") from err
         self.stats.bytes_sent += len(data)
+
+
+#: SocketCAN's default socket buffer holds about 280 frames; ask for room for a few thousand
+RECEIVE_BUFFER_BYTES = 4 << 20
+
+
+def _enlarge_receive_buffer(bus: Any) -> None:
+    """Give a SocketCAN socket more room, so a burst from many boards is not dropped by the kernel.
+
+    The kernel caps the request at net.core.rmem_max; that is the best an unprivileged daemon gets.
+    """
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket):
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
 
 
 def _error_listener(link: CanLink, loop: asyncio.AbstractEventLoop) -> Any:

@@ -73,7 +73,9 @@ class HostDriver:
                 if spec is None:
                     exhausted = True
                     break
-                last = self.session.send_segment(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, loop.time())
+                last = self.session.send_segment(
+                    spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, loop.time()
+                )
                 sent += 1
             if not started and sent:
                 self.session.command(Start, loop.time())

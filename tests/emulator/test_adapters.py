@@ -7,8 +7,7 @@ import asyncio
 import can
 import serial
 
-from firmware_protocol import GetInfo, Info, decode_can, encode_can, encode_serial
-from firmware_protocol import SerialDecoder
+from firmware_protocol import GetInfo, Info, SerialDecoder, decode_can, encode_can, encode_serial
 from piezod.emulator.board import Emulator, EmulatorConfig
 from piezod.emulator.slcan_adapter import SlcanAdapterLink
 from piezod.links.pty import PtySerialLink

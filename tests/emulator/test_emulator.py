@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import math
 from collections.abc import AsyncIterator
 
@@ -91,7 +92,7 @@ async def test_every_segment_runs_once_in_order_and_moves_the_robot() -> None:
         done = [e for e in emulator.log if e.completed]
         assert [e.seq for e in done] == list(range(60))
         # back to back: each starts where the last ended, in time and in space
-        for previous, entry in zip(done, done[1:], strict=False):
+        for previous, entry in itertools.pairwise(done):
             assert entry.start_um == previous.end_um
             assert entry.started_at == pytest.approx(previous.started_at + 0.002, abs=1e-9)
         # the true position is what the motion model says: 200 µm/s for 2 ms along each sector

@@ -6,14 +6,13 @@ import asyncio
 import contextlib
 import itertools
 import os
-import socket
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
+from piezod.emulator.slcan_adapter import SlcanAdapterLink
 from piezod.links import Link, create_link
 from piezod.links.loopback import LoopbackLink
 from piezod.links.pty import PtySerialLink
-from piezod.emulator.slcan_adapter import SlcanAdapterLink
 
 NODE = 5
 _channels = itertools.count()
@@ -155,11 +154,3 @@ async def link_pair(kind: str, **options: Any) -> AsyncIterator[tuple[Link, Link
         host, board = factory(**options)
         async with opened(host, board) as pair:
             yield pair
-
-
-def has_socketcan() -> bool:
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()  # type: ignore[attr-defined]
-    except (OSError, AttributeError):
-        return False
-    return True

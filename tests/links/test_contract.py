@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import errno
 import math
 
 import can
@@ -13,14 +14,9 @@ from piezod.errors import LinkClosedError, LinkLostError
 from piezod.links import FaultConfig, WireModel
 from piezod.links.base import Link
 
-from .pairs import CAN_KINDS, KINDS, NODE, link_pair, vcan_available
+from .pairs import CAN_KINDS, KINDS, NODE, link_pair
 
-KIND_PARAMS = [
-    pytest.param(kind, marks=[pytest.mark.vcan, pytest.mark.skipif(not vcan_available(), reason="no vcan0 here")])
-    if kind == "socketcan"
-    else kind
-    for kind in KINDS
-]
+KIND_PARAMS = [pytest.param(kind, marks=pytest.mark.vcan) if kind == "socketcan" else kind for kind in KINDS]
 
 
 def sample(cls: type) -> object:
@@ -96,8 +92,8 @@ async def test_injected_faults_are_seeded_and_counted(kind: str) -> None:
         n = 1000
         for seq in range(n):
             await host.send(Segment(seq % 8192, 1, 40.0, 25_000, 100), NODE)
-            if seq % 100 == 0:
-                await asyncio.sleep(0.01)  # let slow transports drain
+            if seq % 25 == 0:
+                await asyncio.sleep(0.005)  # let slow transports drain: nothing here may be lost but by a fault
         got = await collect(board, n, timeout=3.0)
         s = host.stats
         assert 150 < s.dropped_by_faults < 250 and 60 < s.duplicated_by_faults < 140 and s.corrupted_by_faults > 20
@@ -121,8 +117,11 @@ async def test_delay_reorders_frames(kind: str) -> None:
         assert host.stats.delayed_by_faults > 30
 
 
-@pytest.mark.parametrize(("kind", "wire"), [("loopback", {"bitrate": 125_000}), ("virtual", {"bitrate": 250_000}),
-                                            ("serial-pty", {"baud": 115_200}), ("loopback", {"baud": 921_600})])  # fmt: skip
+WIRES = [("loopback", {"bitrate": 125_000}), ("virtual", {"bitrate": 250_000}),
+         ("serial-pty", {"baud": 115_200}), ("loopback", {"baud": 921_600})]  # fmt: skip
+
+
+@pytest.mark.parametrize(("kind", "wire"), WIRES)
 async def test_wire_model_takes_real_frame_time(kind: str, wire: dict[str, int]) -> None:
     model = WireModel(**wire)
     async with link_pair(kind, wire=model) as (host, board):
@@ -184,3 +183,34 @@ async def test_a_vanished_serial_device_is_a_lost_link() -> None:
                 await host.receive(0.1)
         with pytest.raises(LinkLostError):
             await host.send(Heartbeat(1), NODE)
+
+
+async def test_a_full_can_transmit_queue_makes_frames_wait_not_fail() -> None:
+    """SocketCAN answers ENOBUFS while can0's queue is full: the frame waits, in order; only a queue that
+    never drains (no node acknowledging, bus off) loses the link."""
+    async with link_pair("virtual") as (host, board):
+        bus = host._bus  # type: ignore[attr-defined]
+        real_send = bus.send
+        refusals = iter(range(3))
+
+        def send(message: can.Message, timeout: float | None = None) -> None:
+            if next(refusals, None) is not None:
+                raise can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+            real_send(message, timeout)
+
+        bus.send = send
+        for seq in range(5):
+            await host.send(Segment(seq, 1, 40.0, 25_000, 100), NODE)
+        got = await collect(board, 5)
+        assert [r.message.seq for r in got] == list(range(5))
+        assert host.stats.transmit_busy == 3 and host.stats.frames_sent == 5
+
+        def refuse(message: can.Message, timeout: float | None = None) -> None:
+            raise can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
+
+        bus.send = refuse
+        host.busy_timeout_s = 0.05
+        with pytest.raises(LinkLostError, match="transmit buffer stayed full for 0.05 s"):
+            await host.send(Heartbeat(1), NODE)
+        with pytest.raises(LinkLostError):
+            await host.receive(0.1)
