@@ -102,12 +102,10 @@ def can_capacity(bitrate: int, *, worst: bool = True) -> Capacity:
 
 
 def serial_capacity(baud: int, *, worst: bool = True) -> Capacity:
-    def bits(size: int) -> int:
-        return serial_frame_bytes(size, worst=worst) * SERIAL_BITS_PER_BYTE
-
-    per_segment = bits(Segment.size()) + bits(Ack.size()) / ACK_EVERY_SEGMENTS
-    overhead = (bits(Status.size()) + bits(Position.size())) * STATUS_PER_SECOND
-    return Capacity(f"serial {baud} baud", baud, per_segment, overhead, (baud - overhead) / per_segment)
+    """A UART is full duplex: ACK, STATUS and POSITION come back on the other wire, so host to
+    board a segment costs its own frame only (and the host sends no heartbeat while segments flow)."""
+    per_segment = serial_frame_bytes(Segment.size(), worst=worst) * SERIAL_BITS_PER_BYTE
+    return Capacity(f"serial {baud} baud", baud, per_segment, 0.0, baud / per_segment)
 
 
 CAN_BITRATES = (125_000, 250_000, 500_000, 1_000_000)

@@ -263,6 +263,7 @@ class HostSession:
         self._rttvar: float | None = None
         self._timeouts = 0
         self._done_seq: int | None = None
+        self._last_credit_at = -math.inf  # when an ACK last told the credit
 
     # --- what the application calls -------------------------------------------------------------
 
@@ -298,6 +299,11 @@ class HostSession:
     @property
     def done_seq(self) -> int | None:
         return self._done_seq
+
+    @property
+    def estop_pending(self) -> bool:
+        """An ESTOP is being repeated until STATUS shows it: clear the fault only after that."""
+        return self._estop_until_confirmed
 
     def window(self) -> int:
         """How many more segments may be sent now without overrunning the board's queue.
@@ -409,6 +415,8 @@ class HostSession:
         lost = self._retransmit_if_due(now)
         if lost:
             return events + lost
+        if self._probe_due(now):
+            self._request_status(now)  # its answer carries an ACK with the credit that was lost
         self._pump_commands(now)
         events += self._expire_commands()
         if now - self._last_sent >= self._heartbeat_interval():
@@ -429,6 +437,8 @@ class HostSession:
             deadlines.append(self._estop_sent_at + self.config.request_retry_s)
         if self.state is HostState.CONNECTING:
             deadlines.append(min(self._info_requested_at, self._status_requested_at) + self.config.request_retry_s)
+        if self._window_closed_empty():
+            deadlines.append(max(self._last_credit_at, self._status_requested_at) + self._rto)
         return min(deadlines)
 
     # --- receiving ----------------------------------------------------------------------------------
@@ -480,6 +490,7 @@ class HostSession:
             self._acked_seq = ack.seq
             self._next_seq = seq_add(ack.seq, 1)
             self._credit = ack.credit
+            self._last_credit_at = now
             return
         if seq_diff(ack.seq, self._acked_seq) < 0:
             return  # an older ACK, overtaken by a newer one
@@ -491,6 +502,7 @@ class HostSession:
             newly += 1
         self._acked_seq = ack.seq
         self._credit = ack.credit
+        self._last_credit_at = now
         if seq_diff(ack.seq, seq_add(self._next_seq, -1)) > 0:
             self._next_seq = seq_add(ack.seq, 1)  # the board holds more than we remember sending
         if newly:
@@ -587,6 +599,15 @@ class HostSession:
         self._rto_timer = None
         self._acked_seq = None
         return [LinkLost(reason), StreamAborted(reason, self._next_seq)]
+
+    def _window_closed_empty(self) -> bool:
+        """No credit, and nothing in flight whose ACK could bring some: only a lost ACK explains it."""
+        open_ = self.state is HostState.READY and self._acked_seq is not None
+        return open_ and not self._in_flight and self._credit <= 0
+
+    def _probe_due(self, now: float) -> bool:
+        """Zero-window probe (TCP's persist timer): ask for an ACK when the window stayed shut for an RTO."""
+        return self._window_closed_empty() and now - max(self._last_credit_at, self._status_requested_at) >= self._rto
 
     def _rtt_sample(self, rtt: float) -> None:
         # RFC 6298: SRTT, RTTVAR, RTO = SRTT + 4 RTTVAR

@@ -309,6 +309,19 @@ def command_emulate(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def command_daemon(args: argparse.Namespace) -> int:
+    import asyncio
+    import logging
+
+    from piezod.config import load_config
+    from piezod.daemon import Daemon, serve
+
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    config = load_config(args.config)
+    asyncio.run(serve(Daemon(config, state_dir=args.state_dir)))
+    return 0
+
+
 # --- the parser ------------------------------------------------------------------------------------
 
 
@@ -342,6 +355,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_emulate_arguments(emulate)
     emulate.set_defaults(handler=command_emulate)
+
+    daemon = commands.add_parser(
+        "daemon",
+        help="run the daemon: robots, links, the job queue",
+        description="Run piezod's daemon: connect to the configured robots, recover the jobs a previous run "
+        "left, and run queued jobs one at a time per robot. Without --config: one emulated robot. "
+        "Stops cleanly on Ctrl-C or SIGTERM.",
+    )
+    daemon.add_argument("--config", type=Path, help="configuration file (TOML); default: one emulated robot")
+    daemon.add_argument("--state-dir", type=Path, help="where the job database lives (overrides the config)")
+    daemon.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    daemon.set_defaults(handler=command_daemon)
 
     paper = commands.add_parser("paper", help="reproduce the paper's Table 1, Fig. 4 and Fig. 5")
     figures = paper.add_subparsers(dest="figure", metavar="WHAT", required=True)

@@ -4,11 +4,21 @@
     ├── InputError                 the caller gave something unusable (the API maps it to 4xx)
     │   ├── ExpressionError        an expression string that cannot be parsed or is not allowed
     │   ├── CurveError             a curve that violates the method's requirements
-    │   └── ParameterError         a planning parameter out of range (ε, α, m, s, start, ...)
+    │   ├── ParameterError         a planning parameter out of range (ε, α, m, s, start, ...)
+    │   └── ConfigError            the daemon's configuration file is unusable
     ├── PlanningError              the planner could not do its work (for example, too large)
-    └── LinkError                  a link to a driver board failed or was misused
-        ├── LinkClosedError        the link is closed (or was closed while waiting)
-        └── LinkLostError          the device went away: unplugged, port closed, bus error
+    ├── LinkError                  a link to a driver board failed or was misused
+    │   ├── LinkClosedError        the link is closed (or was closed while waiting)
+    │   ├── LinkLostError          the device went away: unplugged, port closed, bus error
+    │   └── TransmitBusyError      the transport's buffer is full for now (handled inside links)
+    ├── BoardError                 a driver board cannot be used as asked
+    │   ├── BoardIncompatibleError another protocol major version, or another sector count
+    │   ├── BoardUnavailableError  the board does not answer, or the robot is busy or estopped
+    │   └── BoardLimitError        a segment outside what the board accepts
+    ├── JobError                   a job cannot do what was asked
+    │   ├── JobNotFoundError       no job with that id (or no robot with that name)
+    │   └── JobStateError          not allowed in the job's state (cancel a completed job, ...)
+    └── StoreError                 the job database failed: reported, never swallowed
 
 Errors of the libraries underneath are translated where piezod calls them,
 with ``raise ... from err``; HTTP status codes are chosen only in ``piezod.api``.
@@ -41,6 +51,10 @@ class ParameterError(InputError):
     """A planning parameter outside its allowed range."""
 
 
+class ConfigError(InputError):
+    """The daemon's configuration cannot be used; the message names the file and the setting."""
+
+
 class PlanningError(PiezodError):
     """The planner could not complete its work for a reason other than bad input."""
 
@@ -63,3 +77,35 @@ class TransmitBusyError(LinkError):
     Raised by a link's transport and handled by the link itself, which retries until the
     buffer drains or, after ``Link.busy_timeout_s``, declares the link lost.
     """
+
+
+class BoardError(PiezodError):
+    """A driver board cannot be used as asked; the message names the robot and why."""
+
+
+class BoardIncompatibleError(BoardError):
+    """The board speaks another protocol major version, or is not the robot the config describes."""
+
+
+class BoardUnavailableError(BoardError):
+    """The board does not answer, or cannot take a job now (estopped, faulted, busy)."""
+
+
+class BoardLimitError(BoardError):
+    """A segment lies outside the board's limits (amplitude, frequency, sector)."""
+
+
+class JobError(PiezodError):
+    """A job cannot do what was asked."""
+
+
+class JobNotFoundError(JobError):
+    """No job with that id, or no robot with that name."""
+
+
+class JobStateError(JobError):
+    """The request is not allowed in the job's present state."""
+
+
+class StoreError(PiezodError):
+    """The job database failed (disk full, corrupt, locked): the operation did not happen."""

@@ -95,7 +95,8 @@ def test_bad_csv_lines_are_named(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    "command", [[], ["plan"], ["paper"], ["paper", "table1"], ["paper", "fig4"], ["paper", "fig5"]]
+    "command",
+    [[], ["plan"], ["emulate"], ["daemon"], ["paper"], ["paper", "table1"], ["paper", "fig4"], ["paper", "fig5"]],
 )
 def test_every_subcommand_has_help(command: list[str]) -> None:
     result = piezod(*command, "--help")

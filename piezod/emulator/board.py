@@ -20,7 +20,7 @@ from typing import IO
 
 from firmware_protocol import BoardConfig, BoardSession, BoardState, FaultCode, Segment
 from piezod.emulator.motion import MotionConfig, MotionModel
-from piezod.errors import LinkError, LinkLostError
+from piezod.errors import InputError, LinkError, LinkLostError
 from piezod.links.base import Link
 
 
@@ -36,6 +36,7 @@ class EmulatorConfig:
     open_sectors: frozenset[int] = frozenset()
     boot_id: int | None = None  # random when not given
     log_path: Path | None = None  # CSV of every segment executed, written as they end
+    keep_log: bool = True  # keep ``Emulator.log`` in memory (off for jobs of millions of segments)
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,12 @@ class Emulator:
         """The robot's true position now, mid-segment included."""
         return self._position_at(asyncio.get_running_loop().time())
 
+    def place(self, position_um: tuple[float, float]) -> None:
+        """Put the robot down at ``position_um``, as a person does before a job; refused while it moves."""
+        if self._running is not None:
+            raise InputError("the emulated robot is moving: it can be placed only while it stands still")
+        self._position = (float(position_um[0]), float(position_um[1]))
+
     def _position_at(self, now: float) -> tuple[float, float]:
         run = self._running
         if run is None:
@@ -156,7 +163,8 @@ class Emulator:
             run.segment.seq, run.segment.sector, run.segment.amplitude_v, run.segment.frequency_hz,
             run.segment.duration_us, run.started_at, run.start_um, position, completed, self.board.boot_id,
         )  # fmt: skip
-        self.log.append(entry)
+        if self.config.keep_log:
+            self.log.append(entry)
         if completed:
             self.executed += 1
             self.board.segment_finished(run.segment.seq, at)
@@ -225,7 +233,8 @@ class Emulator:
     async def _reopen(self) -> None:
         while not self._stopping.is_set():
             try:
-                await asyncio.wait_for(self._stopping.wait(), 1.0)
+                async with asyncio.timeout(1.0):
+                    await self._stopping.wait()
                 return
             except TimeoutError:
                 pass

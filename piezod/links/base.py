@@ -154,7 +154,8 @@ class WireModel:
             if not self._queue:
                 self._wakeup.clear()
                 try:
-                    await asyncio.wait_for(self._wakeup.wait(), 1.0)
+                    async with asyncio.timeout(1.0):
+                        await self._wakeup.wait()
                 except TimeoutError:
                     if not self._queue:
                         return
@@ -374,11 +375,11 @@ class Link(ABC):
         if not self._open and self._queue.empty():
             raise LinkClosedError(f"link {self.name} is not open")
         if timeout is not None and timeout <= 0:
-            return self.receive_nowait()  # wait_for(get(), 0) would miss what is already there
+            return self.receive_nowait()  # a zero timeout would miss what is already there
         try:
-            item = (
-                await asyncio.wait_for(self._queue.get(), timeout) if timeout is not None else await self._queue.get()
-            )
+            # asyncio.timeout, not wait_for: 3.11's wait_for can swallow the caller's cancellation
+            async with asyncio.timeout(timeout):
+                item = await self._queue.get()
         except TimeoutError:
             return None
         if isinstance(item, BaseException):

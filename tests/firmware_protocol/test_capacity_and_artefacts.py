@@ -55,6 +55,8 @@ def test_the_protocol_carries_7000_segments_per_second_at_1_mbit() -> None:
     assert can_capacity(1_000_000).segments_per_s >= 7000  # worst-case stuffing, ACKs and heartbeats included
     assert can_capacity(500_000).segments_per_s >= 3500
     assert serial_capacity(921_600, worst=False).segments_per_s > serial_capacity(921_600).segments_per_s
+    # full duplex: host to board, a segment costs its own frame and nothing else
+    assert serial_capacity(921_600, worst=False).segments_per_s == 921_600 / (14 * 10)
     assert serial_frame_bytes(8, worst=True) == 26 and serial_frame_bytes(8, worst=False) == 14
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from firmware_protocol import (
+    Ack,
     BoardConfig,
     BoardState,
     ClearFault,
@@ -94,6 +95,27 @@ def test_window_is_closed_beyond_credit() -> None:
     assert t.host.window() == 0
     with pytest.raises(LocalProtocolError, match="no credit"):
         t.host.send_segment(1, 40.0, 25_000, 1000, t.now)
+
+
+def test_a_lost_ack_that_would_reopen_the_window_is_recovered_by_a_probe() -> None:
+    """Credit 0 and nothing in flight: no timeout runs, so only the zero-window probe can recover."""
+    t = Transfer.create(board=BoardConfig(queue_capacity=8))
+    t.connect()
+    for _ in range(8):
+        t.host.send_segment(1, 40.0, 25_000, 2000, t.now)
+    t.host.command(Start, t.now)
+    assert t.run_until(lambda: t.host.window() == 0 and t.host.in_flight == 0, 1.0)  # all queued, credit 0
+    send = t.link.send
+
+    def lose_acks(now: float, to_board: bool, messages: list) -> None:  # type: ignore[type-arg]
+        send(now, to_board, [m for m in messages if to_board or not isinstance(m, Ack)])
+
+    t.link.send = lose_acks  # type: ignore[method-assign]
+    assert t.run_until(lambda: not t.board.queue, 1.0)  # the board worked its queue off; every ACK was lost
+    t.run_until(lambda: False, 0.01)  # and the one it sent 2 ms after the last segment
+    assert t.host.window() == 0 and t.host.state is HostState.READY
+    t.link.send = send  # type: ignore[method-assign]
+    assert t.run_until(lambda: t.host.window() == 8, 0.5)
 
 
 def test_watchdog_stops_the_board_when_the_host_goes_silent() -> None:

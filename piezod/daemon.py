@@ -1,0 +1,166 @@
+"""The daemon: robots from the configuration, their links and emulators, the job store and manager.
+
+``Daemon(config)`` builds everything; ``await start()`` opens the store (recovering what a
+previous run left), the links and the robots; ``await close()`` takes it all down in
+order. Robots whose links have the same name share one ``Port``: several boards on one
+CAN bus. An ``emulated`` robot gets an in-process emulator on the far side of its link.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from firmware_protocol import BoardConfig
+from piezod.config import PiezodConfig, RobotConfig
+from piezod.emulator.board import Emulator, EmulatorConfig
+from piezod.emulator.motion import MotionConfig
+from piezod.errors import ConfigError, InputError
+from piezod.jobs.manager import JobManager, RobotSlot
+from piezod.jobs.store import JobStore
+from piezod.links import create_link
+from piezod.links.base import Link
+from piezod.links.loopback import LoopbackLink
+from piezod.segments import Calibration
+from piezod.streaming import Port, Robot, StreamConfig
+
+log = logging.getLogger(__name__)
+
+DATABASE_NAME = "jobs.sqlite3"
+
+
+@dataclass
+class Daemon:
+    config: PiezodConfig
+    stream_config: StreamConfig = field(default_factory=StreamConfig)
+    state_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        self.state_dir = self.state_dir or self.config.state_dir()
+        self.store = JobStore(self.state_dir / DATABASE_NAME)
+        self.ports: dict[str, Port] = {}
+        self.robots: dict[str, Robot] = {}
+        self.emulators: dict[str, Emulator] = {}
+        self._emulator_tasks: list[asyncio.Task[None]] = []
+        slots: dict[str, RobotSlot] = {}
+        for robot_config in self.config.robots:
+            calibration = _calibration(robot_config)
+            port = self._port(robot_config)
+            robot = Robot(robot_config.name, port, robot_config.node_id, calibration, self.stream_config)
+            self.robots[robot.name] = robot
+            slots[robot.name] = RobotSlot(robot, self.emulators.get(robot.name))
+        self.manager = JobManager(self.store, slots)
+
+    def _port(self, robot: RobotConfig) -> Port:
+        spec = robot.link_spec
+        if spec.kind == "loopback":  # an emulated robot on a link of its own
+            host, board = LoopbackLink.pair(f"emulator:{robot.name}")
+            self._emulate(robot, board)
+            port = Port(host, reconnect_interval_s=self.stream_config.reconnect_interval_s)
+            self.ports[f"loopback:{robot.name}"] = port
+            return port
+        key = str(spec)
+        if robot.emulated:  # a board of its own on a shared (virtual) bus
+            self._emulate(robot, create_link(spec, node_ids=[robot.node_id], side="board"))
+        if key not in self.ports:
+            options: dict[str, object] = {}
+            if spec.kind == "can":
+                options = {"bitrate": robot.bitrate, "bus_options": robot.interface_options}
+                options["node_ids"] = [robot.node_id]
+            elif spec.kind == "serial":
+                options = {"baudrate": robot.baudrate}
+            link: Link = create_link(spec, **options)
+            self.ports[key] = Port(link, reconnect_interval_s=self.stream_config.reconnect_interval_s)
+        port = self.ports[key]
+        if spec.kind == "can":
+            _listen_to(port.link, robot.node_id)
+        return port
+
+    def _emulate(self, robot: RobotConfig, link: Link) -> None:
+        c, e = robot.calibration, robot.emulator
+        motion = MotionConfig(
+            sectors=c.sectors,
+            alpha_deg=c.alpha_deg,
+            speed_um_s=tuple(c.speed_um_s) if isinstance(c.speed_um_s, list) else (c.speed_um_s,),
+            reference_amplitude_v=c.reference_amplitude_v,
+            reference_frequency_hz=c.reference_frequency_hz,
+            resonance_hz=c.resonance_hz,
+            quality_factor=c.quality_factor,
+            threshold_v=min(5.0, c.amplitude_v / 2),
+            speed_scatter=e.speed_scatter,
+            direction_scatter_deg=e.direction_scatter_deg,
+            slip_um=e.slip_um,
+            seed=e.seed,
+        )
+        board = BoardConfig(
+            sectors=c.sectors, queue_capacity=e.queue_capacity, watchdog_ms=e.watchdog_ms, has_position=True
+        )
+        self.emulators[robot.name] = Emulator(
+            link,
+            EmulatorConfig(
+                node_id=robot.node_id, board=board, motion=motion, execution_speed=e.execution_speed, log_path=e.log
+            ),
+        )
+
+    async def start(self) -> None:
+        """Store first (a database that cannot open stops the start), then emulators, links, robots, jobs."""
+        self.store.open()
+        loop = asyncio.get_running_loop()
+        for name, emulator in self.emulators.items():
+            self._emulator_tasks.append(loop.create_task(emulator.run(), name=f"emulator {name}"))
+            await emulator.started.wait()
+        for port in self.ports.values():
+            await port.start()
+        for robot in self.robots.values():
+            robot.start()
+        await self.manager.start()
+
+    async def close(self) -> None:
+        await self.manager.close()
+        for robot in self.robots.values():
+            await robot.close()
+        for port in self.ports.values():
+            await port.close()
+        for emulator in self.emulators.values():
+            emulator.stop()
+        for task in self._emulator_tasks:
+            with contextlib.suppress(Exception):
+                await task
+        self.store.close()
+
+
+def _calibration(robot: RobotConfig) -> Calibration:
+    try:
+        return robot.calibration.build()
+    except InputError as err:
+        raise ConfigError(f"robot {robot.name!r}: calibration: {err}") from err
+
+
+def _listen_to(link: Link, node_id: int) -> None:
+    """A shared CAN link hears the node ids of every robot on it."""
+    node_ids = getattr(link, "node_ids", None)
+    if node_ids is not None and node_id not in node_ids:
+        link.node_ids = sorted({*node_ids, node_id})  # type: ignore[attr-defined]
+
+
+async def serve(daemon: Daemon, *, ready: asyncio.Event | None = None) -> None:
+    """Run ``daemon`` until SIGINT or SIGTERM, then close it cleanly."""
+    import signal
+
+    loop = asyncio.get_running_loop()
+    stopping = asyncio.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(signum, stopping.set)
+    await daemon.start()
+    names = ", ".join(f"{name} ({robot.port.link.name}, node {robot.node_id})" for name, robot in daemon.robots.items())
+    log.info("piezod daemon: state in %s; robots: %s", daemon.state_dir, names)
+    if ready is not None:
+        ready.set()
+    try:
+        await stopping.wait()
+    finally:
+        log.info("piezod daemon: stopping")
+        await daemon.close()

@@ -1,0 +1,1 @@
+"""Jobs: what a user submits, their queue and their persistence."""

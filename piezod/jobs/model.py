@@ -1,0 +1,184 @@
+"""What a job is: the request a user submits, its states and the transitions between them.
+
+    queued → planning → ready → running ⇄ paused → completed | cancelled | estopped | failed | interrupted
+
+(and from any unfinished state to cancelled, failed or interrupted; planning and ready go back
+to queued when a restart catches them). A job is queued when accepted, planned when its
+robot's turn comes, streamed while running. Every transition is recorded with its time and
+reason. The request is validated here (pydantic) so that a bad one is refused before it is
+accepted.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from piezod.errors import JobStateError
+from piezod.planning.curves import Curve, FunctionCurve, ParametricCurve, PolylineCurve
+
+MAX_EXPRESSION_CHARS = 500
+MAX_WAYPOINTS = 100_000
+
+
+class JobState(enum.StrEnum):
+    QUEUED = "queued"
+    PLANNING = "planning"
+    READY = "ready"
+    RUNNING = "running"
+    PAUSED = "paused"
+    COMPLETED = "completed"
+    CANCELLED = "cancelled"
+    ESTOPPED = "estopped"
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+    @property
+    def is_finished(self) -> bool:
+        return self in FINISHED
+
+
+FINISHED = frozenset({JobState.COMPLETED, JobState.CANCELLED, JobState.ESTOPPED, JobState.FAILED, JobState.INTERRUPTED})
+_ENDINGS = frozenset({JobState.CANCELLED, JobState.FAILED, JobState.INTERRUPTED})
+
+#: which states each state may move to
+TRANSITIONS: dict[JobState, frozenset[JobState]] = {
+    JobState.QUEUED: frozenset({JobState.PLANNING}) | _ENDINGS,
+    JobState.PLANNING: frozenset({JobState.READY, JobState.QUEUED}) | _ENDINGS,  # back to queued after a restart
+    JobState.READY: frozenset({JobState.RUNNING, JobState.QUEUED, JobState.ESTOPPED}) | _ENDINGS,
+    JobState.RUNNING: frozenset({JobState.PAUSED, JobState.COMPLETED, JobState.ESTOPPED}) | _ENDINGS,
+    JobState.PAUSED: frozenset({JobState.RUNNING, JobState.COMPLETED, JobState.ESTOPPED}) | _ENDINGS,
+    **{state: frozenset() for state in FINISHED},
+}
+
+
+def check_transition(job_id: int, old: JobState, new: JobState) -> None:
+    """Raises JobStateError unless ``old → new`` is a transition of the state machine."""
+    if new not in TRANSITIONS[old]:
+        raise JobStateError(f"job {job_id} is {old}: it cannot become {new}")
+
+
+# --- the request -------------------------------------------------------------------------------------
+
+
+class FunctionCurveSpec(BaseModel):
+    """y = f(x) from x_start to x_end (the goal), in µm."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    kind: Literal["function"] = "function"
+    expr: str = Field(min_length=1, max_length=MAX_EXPRESSION_CHARS, examples=["sin(x)"])
+    x_start: float
+    x_end: float
+
+    def build(self) -> Curve:
+        return FunctionCurve(self.expr, self.x_start, self.x_end)
+
+
+class ParametricCurveSpec(BaseModel):
+    """x(t), y(t) from t_start to t_end, in µm."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    kind: Literal["parametric"] = "parametric"
+    x: str = Field(min_length=1, max_length=MAX_EXPRESSION_CHARS, examples=["cos(t)"])
+    y: str = Field(min_length=1, max_length=MAX_EXPRESSION_CHARS, examples=["sin(t)"])
+    t_start: float
+    t_end: float
+
+    def build(self) -> Curve:
+        return ParametricCurve(self.x, self.y, self.t_start, self.t_end)
+
+
+class PointsCurveSpec(BaseModel):
+    """Waypoints in µm, joined by a C² spline."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    kind: Literal["points"] = "points"
+    points: list[tuple[float, float]] = Field(min_length=2, max_length=MAX_WAYPOINTS)
+
+    def build(self) -> Curve:
+        return PolylineCurve([list(p) for p in self.points])
+
+
+CurveSpec = Annotated[FunctionCurveSpec | ParametricCurveSpec | PointsCurveSpec, Field(discriminator="kind")]
+
+
+class JobRequest(BaseModel):
+    """What a user submits: a robot, a curve and how closely to follow it. Lengths in µm.
+
+    α and the sector count belong to the robot (its calibration); give them only to have
+    the daemon check that the robot is the one you planned for.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    robot: str = Field(min_length=1, max_length=64, examples=["robot1"])
+    curve: CurveSpec
+    epsilon_um: float = Field(default=0.1, gt=0, description="the tube's half-width ε")
+    step_um: float | None = Field(default=None, gt=0, description="look-ahead s ≥ ε (default ε)")
+    start: Literal["lower", "upper", "curve"] | tuple[float, float] = "lower"
+    alpha_deg: float | None = None
+    sectors: int | None = Field(default=None, ge=2, le=12)
+    name: str | None = Field(default=None, max_length=200, description="a label for people")
+
+    def build_curve(self) -> Curve:
+        """The curve object; raises ExpressionError or CurveError for a curve the planner cannot use."""
+        return self.curve.build()
+
+
+# --- the record --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class JobEvent:
+    job_id: int
+    at: float  # Unix time, s
+    state: JobState
+    reason: str
+
+
+@dataclass(frozen=True)
+class Progress:
+    """How far a job got; updated while it runs and kept when it ends."""
+
+    segments_total: int | None = None
+    segments_sent: int = 0
+    segments_done: int = 0  # executed to their end by the board
+    legs_done: int = 0
+    position_um: tuple[float, float] | None = None  # the robot's estimated position
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "segments_total": self.segments_total,
+            "segments_sent": self.segments_sent,
+            "segments_done": self.segments_done,
+            "legs_done": self.legs_done,
+            "position_um": list(self.position_um) if self.position_um is not None else None,
+        }
+
+
+@dataclass(frozen=True)
+class Job:
+    id: int
+    robot: str
+    state: JobState
+    request: JobRequest
+    created_at: float
+    updated_at: float
+    reason: str = ""  # why it is in its state (the last transition's reason)
+    progress: Progress = field(default_factory=Progress)
+    plan_summary: dict[str, Any] | None = None  # status, switching points, length, duration, end point
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "robot": self.robot,
+            "state": str(self.state),
+            "reason": self.reason,
+            "created_at": self.created_at,
+            "updated_at": self.updated_at,
+            "request": self.request.model_dump(mode="json"),
+            "progress": self.progress.as_dict(),
+            "plan": self.plan_summary,
+        }

@@ -1,0 +1,411 @@
+"""The job database: jobs, their events, plans and executed traces in one SQLite file (stdlib ``sqlite3``).
+
+An accepted job must survive a power cut, so every write is its own durable transaction and
+every ``sqlite3.Error`` becomes a ``StoreError`` naming the file. No asyncio, no clocks: times are passed in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import sqlite3
+import threading
+import zipfile
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from piezod.errors import JobNotFoundError, PlanningError, StoreError
+from piezod.jobs.model import Job, JobEvent, JobRequest, JobState, Progress, check_transition
+from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule
+
+#: the schema this code writes, kept in ``PRAGMA user_version``; bump it with a migration
+SCHEMA_VERSION = 1
+BUSY_TIMEOUT_MS = 5_000
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,  -- AUTOINCREMENT: an id is never given to two jobs
+    robot TEXT NOT NULL,
+    state TEXT NOT NULL,
+    reason TEXT NOT NULL,
+    request TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    updated_at REAL NOT NULL,
+    segments_total INTEGER,
+    segments_sent INTEGER NOT NULL DEFAULT 0,
+    segments_done INTEGER NOT NULL DEFAULT 0,
+    legs_done INTEGER NOT NULL DEFAULT 0,
+    position_x_um REAL,
+    position_y_um REAL,
+    plan_summary TEXT
+);
+CREATE INDEX IF NOT EXISTS jobs_robot_state ON jobs (robot, state);
+CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state);
+CREATE INDEX IF NOT EXISTS jobs_created_at ON jobs (created_at);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    job_id INTEGER NOT NULL REFERENCES jobs (id) ON DELETE CASCADE,
+    at REAL NOT NULL,
+    state TEXT NOT NULL,
+    reason TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS events_job ON events (job_id, id);
+CREATE TABLE IF NOT EXISTS plans (
+    job_id INTEGER PRIMARY KEY REFERENCES jobs (id) ON DELETE CASCADE,
+    settings TEXT NOT NULL,
+    curve TEXT NOT NULL,
+    status TEXT NOT NULL,
+    reason TEXT NOT NULL,
+    warnings TEXT NOT NULL,
+    rule_names TEXT NOT NULL,  -- legs.npz stores each leg's rule as an index into this list
+    legs BLOB NOT NULL          -- np.savez of sectors, starts, ends, rules
+);
+CREATE TABLE IF NOT EXISTS traces (
+    id INTEGER PRIMARY KEY,
+    job_id INTEGER NOT NULL REFERENCES jobs (id) ON DELETE CASCADE,
+    points BLOB NOT NULL  -- (k, 2) little-endian float64, row-major
+);
+CREATE INDEX IF NOT EXISTS traces_job ON traces (job_id, id);
+"""
+
+_TRACE_DTYPE = np.dtype("<f8")
+_RECOVER_INTERRUPT = (JobState.RUNNING, JobState.PAUSED)
+_RECOVER_REQUEUE = (JobState.PLANNING, JobState.READY)
+
+
+class JobStore:
+    """Jobs persisted in SQLite; one connection shared by the asyncio thread and worker threads under a lock."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._conn: sqlite3.Connection | None = None
+        self._lock = threading.Lock()
+
+    # --- opening and closing -----------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Opens the database, creating its directory and schema; refuses one written by a newer piezod."""
+        with self._lock:
+            if self._conn is not None:
+                return
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise StoreError(f"job store {self.path}: cannot create its directory: {err}") from err
+            try:
+                # isolation_level=None: we issue BEGIN IMMEDIATE ourselves, so the schema's DDL is
+                # transactional too and a writer never has to upgrade a read lock (which cannot wait)
+                conn = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            except sqlite3.Error as err:
+                raise StoreError(f"job store {self.path}: cannot open: {err}") from err
+            try:
+                self._prepare(conn)
+            except BaseException:
+                conn.close()
+                raise
+            self._conn = conn
+
+    def _prepare(self, conn: sqlite3.Connection) -> None:
+        try:
+            conn.row_factory = sqlite3.Row
+            mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+            if str(mode).lower() != "wal":
+                raise StoreError(f"job store {self.path}: cannot use a write-ahead log (journal mode {mode})")
+            conn.execute("PRAGMA synchronous = FULL")  # WAL's default NORMAL may lose the last commits
+            conn.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+            conn.execute("PRAGMA foreign_keys = ON")
+            with _transaction(conn):
+                version = int(conn.execute("PRAGMA user_version").fetchone()[0])
+                if version > SCHEMA_VERSION:
+                    raise StoreError(
+                        f"job store {self.path} has schema version {version}, newer than version "
+                        f"{SCHEMA_VERSION} that this piezod knows: upgrade piezod"
+                    )
+                for statement in filter(str.strip, _SCHEMA.split(";")):
+                    conn.execute(statement)
+                conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        except sqlite3.Error as err:
+            raise StoreError(f"job store {self.path}: cannot open: {err}") from err
+
+    def close(self) -> None:
+        with self._lock:
+            conn, self._conn = self._conn, None
+            if conn is not None:
+                try:
+                    conn.close()
+                except sqlite3.Error as err:
+                    raise StoreError(f"job store {self.path}: cannot close: {err}") from err
+
+    def __enter__(self) -> JobStore:
+        self.open()
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    @contextmanager
+    def _read(self, what: str) -> Iterator[sqlite3.Connection]:
+        with self._lock:
+            if self._conn is None:
+                raise StoreError(f"job store {self.path} is not open")
+            try:
+                yield self._conn
+            except sqlite3.Error as err:
+                raise StoreError(f"job store {self.path}: {what} failed: {err}") from err
+
+    @contextmanager
+    def _write(self, what: str) -> Iterator[sqlite3.Connection]:
+        with self._read(what) as conn, _transaction(conn):
+            yield conn
+
+    # --- jobs ----------------------------------------------------------------------------------------
+
+    def add(self, request: JobRequest, at: float) -> Job:
+        """Accepts a job: queued, with its "accepted" event, both or neither."""
+        with self._write("adding a job") as conn:
+            cursor = conn.execute(
+                "INSERT INTO jobs (robot, state, reason, request, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?)",
+                (request.robot, JobState.QUEUED.value, "accepted", request.model_dump_json(), at, at),
+            )
+            job_id = int(cursor.lastrowid or 0)
+            _record_event(conn, job_id, at, JobState.QUEUED, "accepted")
+            return _get(conn, job_id)
+
+    def get(self, job_id: int) -> Job:
+        with self._read(f"reading job {job_id}") as conn:
+            return _get(conn, job_id)
+
+    def list_jobs(
+        self,
+        *,
+        robot: str | None = None,
+        states: Iterable[JobState] | None = None,
+        since: float | None = None,
+        until: float | None = None,
+        limit: int = 100,
+        offset: int = 0,
+        newest_first: bool = True,
+    ) -> list[Job]:
+        """A page of jobs created in [since, until), newest first unless asked otherwise."""
+        if limit < 0 or offset < 0:
+            raise ValueError(f"limit and offset must not be negative (got {limit}, {offset})")
+        where, params = _filter(robot, states, since, until)
+        order = "DESC" if newest_first else "ASC"
+        sql = f"SELECT * FROM jobs WHERE {where} ORDER BY created_at {order}, id {order} LIMIT ? OFFSET ?"
+        with self._read("listing jobs") as conn:
+            return [_job(row) for row in conn.execute(sql, (*params, limit, offset))]
+
+    def count_jobs(
+        self,
+        *,
+        robot: str | None = None,
+        states: Iterable[JobState] | None = None,
+        since: float | None = None,
+        until: float | None = None,
+    ) -> int:
+        where, params = _filter(robot, states, since, until)
+        with self._read("counting jobs") as conn:
+            return int(conn.execute(f"SELECT COUNT(*) FROM jobs WHERE {where}", params).fetchone()[0])
+
+    def queued(self, robot: str) -> list[Job]:
+        """The robot's queued jobs in the order they run: by id, as accepted (a requeued job keeps its place)."""
+        with self._read(f"reading the queue of {robot}") as conn:
+            rows = conn.execute("SELECT * FROM jobs WHERE robot = ? AND state = ? ORDER BY id", (robot, "queued"))
+            return [_job(row) for row in rows]
+
+    def transition(self, job_id: int, state: JobState, at: float, reason: str = "") -> Job:
+        """Moves a job to ``state`` if the state machine allows it (else JobStateError), recording the event."""
+        with self._write(f"moving job {job_id} to {state}") as conn:
+            return _transition(conn, job_id, state, at, reason)
+
+    def update_progress(self, job_id: int, progress: Progress, at: float) -> None:
+        p = progress
+        x, y = p.position_um if p.position_um is not None else (None, None)
+        with self._write(f"updating the progress of job {job_id}") as conn:
+            cursor = conn.execute(
+                "UPDATE jobs SET segments_total = ?, segments_sent = ?, segments_done = ?, legs_done = ?,"
+                " position_x_um = ?, position_y_um = ?, updated_at = ? WHERE id = ?",
+                (p.segments_total, p.segments_sent, p.segments_done, p.legs_done, x, y, at, job_id),
+            )
+            if cursor.rowcount == 0:
+                raise JobNotFoundError(f"no job {job_id}")
+
+    def events(self, job_id: int) -> list[JobEvent]:
+        with self._read(f"reading the events of job {job_id}") as conn:
+            _require_job(conn, job_id)
+            rows = conn.execute("SELECT at, state, reason FROM events WHERE job_id = ? ORDER BY id", (job_id,))
+            return [JobEvent(job_id, float(r["at"]), JobState(r["state"]), str(r["reason"])) for r in rows]
+
+    def recover(self, at: float) -> list[Job]:
+        """At daemon start: running or paused jobs were cut off (interrupted); planning or ready ones are requeued."""
+        with self._write("recovering jobs after a restart") as conn:
+            stale = (*_RECOVER_INTERRUPT, *_RECOVER_REQUEUE)
+            rows = conn.execute(
+                f"SELECT * FROM jobs WHERE state IN ({', '.join('?' * len(stale))}) ORDER BY id",
+                [s.value for s in stale],
+            ).fetchall()
+            changed = []
+            for job in map(_job, rows):
+                if job.state in _RECOVER_INTERRUPT:
+                    total = "?" if job.progress.segments_total is None else job.progress.segments_total
+                    reason = (
+                        f"the daemon stopped while the job was {job.state}: "
+                        f"{job.progress.segments_done} of {total} segments executed"
+                    )
+                    changed.append(_transition(conn, job.id, JobState.INTERRUPTED, at, reason))
+                else:
+                    changed.append(_transition(conn, job.id, JobState.QUEUED, at, "requeued after a restart"))
+            return changed
+
+    # --- plans and traces ------------------------------------------------------------------------------
+
+    def save_plan(self, job_id: int, plan: Plan, summary: dict[str, Any]) -> None:
+        """Stores the plan (legs as one npz BLOB) and its JSON summary, replacing an earlier plan."""
+        summary_json = json.dumps(summary, allow_nan=False)  # served as JSON, which has no NaN
+        rule_names = [str(rule) for rule in SelectionRule]
+        codes = np.array([rule_names.index(str(rule)) for rule in plan.rules], dtype=np.uint8)
+        legs = io.BytesIO()
+        np.savez(legs, sectors=plan.sectors, starts=plan.starts, ends=plan.ends, rules=codes)
+        settings, warnings = json.dumps(dataclasses.asdict(plan.settings)), json.dumps(list(plan.warnings))
+        row = (job_id, settings, plan.curve, str(plan.status), plan.reason, warnings, json.dumps(rule_names))
+        with self._write(f"saving the plan of job {job_id}") as conn:
+            _require_job(conn, job_id)
+            conn.execute("INSERT OR REPLACE INTO plans VALUES (?, ?, ?, ?, ?, ?, ?, ?)", (*row, legs.getvalue()))
+            conn.execute("UPDATE jobs SET plan_summary = ? WHERE id = ?", (summary_json, job_id))
+
+    def load_plan(self, job_id: int) -> Plan | None:
+        """The plan as saved, arrays equal bit for bit; None if the job has none yet."""
+        with self._read(f"loading the plan of job {job_id}") as conn:
+            _require_job(conn, job_id)
+            row = conn.execute("SELECT * FROM plans WHERE job_id = ?", (job_id,)).fetchone()
+        if row is None:
+            return None
+        try:
+            rule_names = json.loads(row["rule_names"])
+            with np.load(io.BytesIO(row["legs"]), allow_pickle=False) as legs:
+                return Plan(
+                    settings=PlanSettings(**json.loads(row["settings"])),
+                    curve=row["curve"],
+                    status=PlanStatus(row["status"]),
+                    reason=row["reason"],
+                    sectors=legs["sectors"],
+                    starts=legs["starts"],
+                    ends=legs["ends"],
+                    rules=tuple(SelectionRule(rule_names[code]) for code in legs["rules"]),
+                    warnings=tuple(json.loads(row["warnings"])),
+                )
+        except (ValueError, KeyError, IndexError, TypeError, OSError, zipfile.BadZipFile, PlanningError) as err:
+            raise StoreError(f"job store {self.path}: the plan of job {job_id} is corrupt: {err}") from err
+
+    def append_trace(self, job_id: int, points_um: NDArray[np.float64]) -> None:
+        """Appends (k, 2) executed positions as one chunk, so a long run costs one row per call, not per point."""
+        points = np.asarray(points_um, dtype=_TRACE_DTYPE)
+        if points.size == 0:
+            return
+        if points.ndim != 2 or points.shape[1] != 2:
+            raise ValueError(f"a trace chunk must have shape (k, 2), not {points.shape}")
+        with self._write(f"appending to the trace of job {job_id}") as conn:
+            _require_job(conn, job_id)
+            conn.execute("INSERT INTO traces (job_id, points) VALUES (?, ?)", (job_id, points.tobytes(order="C")))
+
+    def load_trace(self, job_id: int) -> NDArray[np.float64]:
+        """Every chunk of the job's trace in the order appended, shape (n, 2)."""
+        with self._read(f"loading the trace of job {job_id}") as conn:
+            _require_job(conn, job_id)
+            rows = conn.execute("SELECT points FROM traces WHERE job_id = ? ORDER BY id", (job_id,))
+            chunks = [row[0] for row in rows]
+        flat = np.frombuffer(b"".join(chunks), dtype=_TRACE_DTYPE)
+        return flat.astype(np.float64).reshape(-1, 2)
+
+
+# --- helpers that run inside a transaction or read --------------------------------------------------
+
+
+@contextmanager
+def _transaction(conn: sqlite3.Connection) -> Iterator[None]:
+    """All of it is committed (durably) or none of it, whatever is raised inside."""
+    conn.execute("BEGIN IMMEDIATE")
+    try:
+        yield
+        conn.execute("COMMIT")
+    except BaseException:
+        if conn.in_transaction:  # a failed COMMIT may already have rolled back
+            conn.execute("ROLLBACK")
+        raise
+
+
+def _require_job(conn: sqlite3.Connection, job_id: int) -> None:
+    if conn.execute("SELECT 1 FROM jobs WHERE id = ?", (job_id,)).fetchone() is None:
+        raise JobNotFoundError(f"no job {job_id}")
+
+
+def _get(conn: sqlite3.Connection, job_id: int) -> Job:
+    row = conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+    if row is None:
+        raise JobNotFoundError(f"no job {job_id}")
+    return _job(row)
+
+
+def _record_event(conn: sqlite3.Connection, job_id: int, at: float, state: JobState, reason: str) -> None:
+    sql = "INSERT INTO events (job_id, at, state, reason) VALUES (?, ?, ?, ?)"
+    conn.execute(sql, (job_id, at, state.value, reason))
+
+
+def _transition(conn: sqlite3.Connection, job_id: int, state: JobState, at: float, reason: str) -> Job:
+    check_transition(job_id, _get(conn, job_id).state, state)
+    conn.execute(
+        "UPDATE jobs SET state = ?, reason = ?, updated_at = ? WHERE id = ?", (state.value, reason, at, job_id)
+    )
+    _record_event(conn, job_id, at, state, reason)
+    return _get(conn, job_id)
+
+
+def _filter(
+    robot: str | None, states: Iterable[JobState] | None, since: float | None, until: float | None
+) -> tuple[str, list[Any]]:
+    clauses: list[str] = []
+    params: list[Any] = []
+    if robot is not None:
+        clauses.append("robot = ?")
+        params.append(robot)
+    if states is not None:
+        values = [JobState(s).value for s in states]
+        clauses.append(f"state IN ({', '.join('?' * len(values))})" if values else "0")  # no state: no job
+        params.extend(values)
+    if since is not None:
+        clauses.append("created_at >= ?")
+        params.append(since)
+    if until is not None:
+        clauses.append("created_at < ?")
+        params.append(until)
+    return " AND ".join(clauses) or "1", params
+
+
+def _job(row: sqlite3.Row) -> Job:
+    has_position = row["position_x_um"] is not None and row["position_y_um"] is not None
+    return Job(
+        id=int(row["id"]),
+        robot=str(row["robot"]),
+        state=JobState(row["state"]),
+        request=JobRequest.model_validate_json(row["request"]),
+        created_at=float(row["created_at"]),
+        updated_at=float(row["updated_at"]),
+        reason=str(row["reason"]),
+        progress=Progress(
+            segments_total=row["segments_total"],
+            segments_sent=int(row["segments_sent"]),
+            segments_done=int(row["segments_done"]),
+            legs_done=int(row["legs_done"]),
+            position_um=(float(row["position_x_um"]), float(row["position_y_um"])) if has_position else None,
+        ),
+        plan_summary=json.loads(row["plan_summary"]) if row["plan_summary"] is not None else None,
+    )

@@ -1,0 +1,174 @@
+"""The daemon as a process, a board as another: a USB-CAN adapter's pty between them, as on a lab machine.
+
+Jobs are put in the daemon's store beforehand, as an accepted request leaves them; the
+daemon runs what it finds queued. The board is ``piezod emulate`` behind its slcan pty.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import itertools
+import math
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from piezod.jobs.model import Job, JobRequest, JobState
+from piezod.jobs.store import JobStore
+from piezod.planning.plan import Plan
+from piezod.planning.switching_leg import plan_switching_legs
+from piezod.segments import Calibration, plan_segments
+
+NODE = 3
+SPEED_UM_S = 5.0  # slow enough that 64 queued segments outlast the board's watchdog (0.5 s)
+EPSILON = 0.05
+
+
+def piezod(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "piezod.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+@contextlib.contextmanager
+def board(log: Path, start_um: tuple[float, float]) -> Iterator[str]:
+    """``piezod emulate`` as a CANable-style adapter; yields its pty."""
+    process = piezod(
+        "emulate", "--node", str(NODE), "--alpha", "45", "--speed", str(SPEED_UM_S), "--log", str(log), "--quiet",
+        "--start", str(start_um[0]), str(start_um[1]),
+    )  # fmt: skip
+    try:
+        assert process.stdout is not None
+        banner = process.stdout.readline()
+        assert "slcan adapter on" in banner, banner
+        yield next(w for w in banner.replace(",", " ").split() if w.startswith("/dev/pts/"))
+    finally:
+        process.send_signal(signal.SIGTERM)
+        process.wait(timeout=20)
+
+
+def write_config(path: Path, pty: str) -> Path:
+    path.write_text(
+        f"""
+[[robot]]
+name = "stage"
+link = "slcan:{pty}"
+node_id = {NODE}
+bitrate = 1000000
+interface_options = {{ sleep_after_open = 0 }}
+[robot.calibration]
+alpha_deg = 45
+speed_um_s = {SPEED_UM_S}
+""",
+        encoding="utf-8",
+    )
+    return path
+
+
+def sine(x_start: float, x_end: float) -> JobRequest:
+    curve = {"kind": "function", "expr": "sin(x)", "x_start": x_start, "x_end": x_end}
+    return JobRequest(robot="stage", curve=curve, epsilon_um=EPSILON)  # type: ignore[arg-type]
+
+
+def plan_of(request: JobRequest) -> Plan:
+    return plan_switching_legs(request.build_curve(), epsilon=EPSILON, alpha_deg=45.0)
+
+
+def start_of(request: JobRequest) -> tuple[float, float]:
+    start = plan_of(request).start_point
+    assert start is not None
+    return start
+
+
+def wait_for(store: JobStore, job_id: int, condition: Callable[[Job], bool], timeout_s: float = 60.0) -> Job:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        job = store.get(job_id)
+        if condition(job):
+            return job
+        assert time.monotonic() < deadline, f"job {job_id} is {job.state}: {job.reason}"
+        time.sleep(0.05)
+
+
+def executed(log: Path) -> list[dict[str, str]]:
+    with log.open(newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def stop(daemon: subprocess.Popen[str]) -> str:
+    daemon.send_signal(signal.SIGTERM)
+    _, err = daemon.communicate(timeout=30)
+    assert daemon.returncode == 0, err
+    return err
+
+
+@pytest.mark.timeout(120)
+def test_a_job_runs_across_processes_to_the_goal(tmp_path: Path) -> None:
+    job_request = sine(-math.pi, math.pi)
+    log = tmp_path / "executed.csv"
+    with board(log, start_of(job_request)) as pty:
+        store = JobStore(tmp_path / "state" / "jobs.sqlite3")
+        store.open()
+        job = store.add(job_request, time.time())
+        daemon = piezod("daemon", "--config", str(write_config(tmp_path / "piezod.toml", pty)),
+                        "--state-dir", str(tmp_path / "state"))  # fmt: skip
+        try:
+            done = wait_for(store, job.id, lambda j: j.state.is_finished)
+        finally:
+            err = stop(daemon)
+        assert done.state is JobState.COMPLETED, done.reason + err
+        rows = executed(log)
+        assert [int(r["seq"]) for r in rows] == list(range(done.progress.segments_total or -1))
+        assert all(r["completed"] == "1" for r in rows)
+        end = (float(rows[-1]["end_x_um"]), float(rows[-1]["end_y_um"]))
+        assert math.dist(end, (math.pi, 0.0)) <= EPSILON + 1e-3
+        assert "board at node 3, protocol 1.0" in err  # the daemon's log names the board it found
+
+
+@pytest.mark.timeout(180)
+def test_sigkill_mid_job_then_restart_interrupts_it_and_the_queue_carries_on(tmp_path: Path) -> None:
+    long_job, next_job = sine(-3 * math.pi, 3 * math.pi), sine(0.0, math.pi)
+    log = tmp_path / "executed.csv"
+    with board(log, start_of(long_job)) as pty:
+        config = write_config(tmp_path / "piezod.toml", pty)
+        state = tmp_path / "state"
+        store = JobStore(state / "jobs.sqlite3")
+        store.open()
+        first, second = store.add(long_job, time.time()), store.add(next_job, time.time())
+        daemon = piezod("daemon", "--config", str(config), "--state-dir", str(state))
+        try:
+            wait_for(store, first.id, lambda j: j.state is JobState.RUNNING and j.progress.segments_done >= 20)
+        finally:
+            daemon.send_signal(signal.SIGKILL)
+            daemon.wait(timeout=10)
+        time.sleep(1.0)  # longer than the board's watchdog (0.5 s)
+        before_restart = executed(log)
+        assert before_restart[-1]["completed"] == "0"  # the watchdog cut the segment in progress short
+        assert store.get(first.id).state is JobState.RUNNING  # as the killed daemon left it
+        daemon = piezod("daemon", "--config", str(config), "--state-dir", str(state))
+        try:
+            interrupted = wait_for(store, first.id, lambda j: j.state is JobState.INTERRUPTED, 30.0)
+            done = wait_for(store, second.id, lambda j: j.state.is_finished)
+        finally:
+            stop(daemon)
+        assert "the daemon stopped while the job was running" in interrupted.reason
+        assert f"of {interrupted.progress.segments_total} segments executed" in interrupted.reason
+        assert interrupted.progress.segments_done >= 20
+        assert done.state is JobState.COMPLETED, done.reason
+        # the next job's segments, exactly once and in order, after the ones the first job got done
+        after = executed(log)[len(before_restart) :]
+        assert len(after) == done.progress.segments_total and all(r["completed"] == "1" for r in after)
+        seqs = [int(r["seq"]) for r in after]
+        assert all(b == (a + 1) % 8192 for a, b in itertools.pairwise(seqs))
+        # and they are the second job's, segment for segment: nothing of the first ran after the restart
+        expected = plan_segments(plan_of(next_job), Calibration(alpha_deg=45.0, speed_um_s=(SPEED_UM_S,)))
+        assert [(int(r["sector"]), int(r["duration_us"])) for r in after] == [
+            (s.sector, s.duration_us) for s in expected
+        ]
+        assert seqs[0] > int(before_restart[-1]["seq"])
