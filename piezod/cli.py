@@ -13,15 +13,18 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from piezod import __version__
 from piezod.errors import InputError, PiezodError
-from piezod.planning.curves import Curve, FunctionCurve, ParametricCurve, PolylineCurve
-from piezod.planning.plan import Plan
-from piezod.planning.switching_leg import MAX_SECTORS, MIN_SECTORS, plan_switching_legs
+
+if TYPE_CHECKING:
+    from piezod.planning.curves import Curve
+    from piezod.planning.plan import Plan
 
 UNITS = {"um": "µm", "mm": "mm"}
+# the planner's range, repeated here so that `piezod estop` and friends start without numpy and scipy
+MIN_SECTORS, MAX_SECTORS = 2, 12
 
 
 class UsageError(InputError):
@@ -31,8 +34,8 @@ class UsageError(InputError):
 # --- piezod plan ------------------------------------------------------------------------------------
 
 
-def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
-    curve = parser.add_argument_group("curve (give exactly one of --expr, --x-expr/--y-expr, --points)")
+def add_curve_arguments(curve: argparse._ArgumentGroup) -> None:
+    """The curve flags, shared by `piezod plan` and `piezod submit`."""
     curve.add_argument("--expr", metavar="F", help="y = F(x), e.g. 'sin(x)' or 'x**2'")
     curve.add_argument("--x-start", type=float, metavar="X", help="where the curve y = F(x) starts")
     curve.add_argument("--x-end", type=float, metavar="X", help="where it ends (the goal); may be below --x-start")
@@ -41,6 +44,11 @@ def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
     curve.add_argument("--t-start", type=float, metavar="T", help="parametric curve: first t")
     curve.add_argument("--t-end", type=float, metavar="T", help="parametric curve: last t (the goal)")
     curve.add_argument("--points", metavar="FILE.csv", help="waypoints, one 'x,y' per line, joined by a smooth spline")
+
+
+def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
+    curve = parser.add_argument_group("curve (give exactly one of --expr, --x-expr/--y-expr, --points)")
+    add_curve_arguments(curve)
     method = parser.add_argument_group("method")
     method.add_argument("--epsilon", type=float, default=0.1, help="tube half-width ε (default 0.1)")
     method.add_argument(
@@ -72,6 +80,8 @@ def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
 
 def curve_from_args(args: argparse.Namespace) -> Curve:
     """The curve the flags describe, or a UsageError saying what is missing."""
+    from piezod.planning.curves import FunctionCurve, ParametricCurve, PolylineCurve
+
     given = [name for name in ("expr", "x_expr", "points") if getattr(args, name) is not None]
     if args.y_expr is not None and "x_expr" not in given:
         given.append("x_expr")
@@ -180,6 +190,8 @@ def command_plan(args: argparse.Namespace) -> int:
     curve = curve_from_args(args)
     progress = _Progress("planning")
     try:
+        from piezod.planning.switching_leg import plan_switching_legs
+
         plan = plan_switching_legs(
             curve,
             epsilon=args.epsilon,
@@ -309,16 +321,16 @@ def command_emulate(args: argparse.Namespace) -> int:
     return run(args)
 
 
-def command_daemon(args: argparse.Namespace) -> int:
+def command_serve(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
-    from piezod.config import load_config
-    from piezod.daemon import Daemon, serve
+    from piezod.config import find_config, load_config
+    from piezod.serve import serve
 
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    config = load_config(args.config)
-    asyncio.run(serve(Daemon(config, state_dir=args.state_dir)))
+    config = load_config(find_config(args.config))
+    asyncio.run(serve(config, host=args.host, port=args.port, state_dir=args.state_dir))
     return 0
 
 
@@ -356,17 +368,26 @@ def build_parser() -> argparse.ArgumentParser:
     add_emulate_arguments(emulate)
     emulate.set_defaults(handler=command_emulate)
 
-    daemon = commands.add_parser(
-        "daemon",
-        help="run the daemon: robots, links, the job queue",
+    serve = commands.add_parser(
+        "serve",
+        aliases=["daemon"],
+        help="run the daemon and its REST API",
         description="Run piezod's daemon: connect to the configured robots, recover the jobs a previous run "
-        "left, and run queued jobs one at a time per robot. Without --config: one emulated robot. "
-        "Stops cleanly on Ctrl-C or SIGTERM.",
+        "left, run queued jobs one at a time per robot, and serve the REST API (docs at /docs). "
+        "Configuration: --config, else $PIEZOD_CONFIG, else /etc/piezod/piezod.toml, else one emulated robot. "
+        "Stops cleanly on Ctrl-C or SIGTERM, stopping the robots first.",
     )
-    daemon.add_argument("--config", type=Path, help="configuration file (TOML); default: one emulated robot")
-    daemon.add_argument("--state-dir", type=Path, help="where the job database lives (overrides the config)")
-    daemon.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
-    daemon.set_defaults(handler=command_daemon)
+    serve.add_argument("--config", type=Path, help="configuration file (TOML)")
+    serve.add_argument("--host", help="address to listen on (default 127.0.0.1; anything else needs an API key)")
+    serve.add_argument("--port", type=int, help="port to listen on (default 8780)")
+    serve.add_argument("--state-dir", type=Path, help="where the job database lives (overrides the config)")
+    serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    serve.set_defaults(handler=command_serve)
+
+    # the REST API's client: submit, jobs, job, status, estop, cancel, pause, resume, clear-fault
+    from piezod.client_cli import add_client_commands
+
+    add_client_commands(commands)
 
     paper = commands.add_parser("paper", help="reproduce the paper's Table 1, Fig. 4 and Fig. 5")
     figures = paper.add_subparsers(dest="figure", metavar="WHAT", required=True)

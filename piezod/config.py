@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +77,12 @@ class EmulatorSettings(_Strict):
     slip_um: float = Field(default=0.0, ge=0)
     seed: int = 0
     log: Path | None = Field(default=None, description="CSV of every segment executed")
+    record: Path | None = Field(default=None, description="the board's traffic, for CAN tools (.log, .asc, .blf)")
+    wire: str | None = Field(
+        default=None,
+        pattern=r"^(can|serial):[1-9][0-9]*$",
+        description="frames take their real time: 'can:BITRATE' or 'serial:BAUD' (the wire-time model)",
+    )
 
 
 class RobotConfig(_Strict):
@@ -109,9 +116,23 @@ class RobotConfig(_Strict):
 
 
 class DaemonSettings(_Strict):
-    state_dir: Path | None = None
-    listen_host: str = "127.0.0.1"
-    listen_port: int = Field(default=8470, ge=0, le=65535)
+    """The service itself; each setting can be overridden by PIEZOD_<NAME> in the environment."""
+
+    state_dir: Path | None = Field(default=None, description="where jobs.sqlite3 lives")
+    listen_host: str = Field(default="127.0.0.1", description="the REST API's address")
+    listen_port: int = Field(default=8780, ge=0, le=65535)
+    api_key_file: Path | None = Field(
+        default=None, description="file holding the API key (default: $CREDENTIALS_DIRECTORY/api-key if present)"
+    )
+    api_key: str | None = Field(default=None, min_length=16, description="the key itself (prefer api_key_file)")
+    max_body_bytes: int = Field(default=2_000_000, ge=1024, description="largest request body accepted")
+    max_plan_legs: int = Field(default=200_000, ge=1, description="a plan needing more legs is refused")
+    stall_warning_ms: float = Field(
+        default=250.0, ge=0, description="log the event loop's stack when it is blocked this long (0: never)"
+    )
+    planner_processes: int | None = Field(
+        default=None, ge=1, le=64, description="plans computed at once, each in a process (default: one per CPU)"
+    )
 
 
 class PiezodConfig(_Strict):
@@ -138,6 +159,29 @@ class PiezodConfig(_Strict):
     def robots(self) -> list[RobotConfig]:
         return list(self.robot) if self.robot else [RobotConfig(name="emulated", emulated=True)]
 
+    def api_key(self, environ: Mapping[str, str] | None = None) -> str | None:
+        """The API key: ``api_key``, else the file ``api_key_file``, else $CREDENTIALS_DIRECTORY/api-key (systemd).
+
+        Raises:
+            ConfigError: a key file that is named but cannot be read, or is empty.
+        """
+        environ = os.environ if environ is None else environ
+        if self.daemon.api_key:
+            return self.daemon.api_key
+        path = self.daemon.api_key_file
+        if path is None and environ.get("CREDENTIALS_DIRECTORY"):
+            candidate = Path(environ["CREDENTIALS_DIRECTORY"]) / "api-key"
+            path = candidate if candidate.exists() else None
+        if path is None:
+            return None
+        try:
+            key = path.expanduser().read_text(encoding="utf-8").strip()
+        except OSError as err:
+            raise ConfigError(f"cannot read the API key file {path}: {err.strerror or err}") from err
+        if len(key) < 16:
+            raise ConfigError(f"the API key in {path} is shorter than 16 characters")
+        return key
+
     def state_dir(self) -> Path:
         """Where jobs are kept: the config's, else systemd's $STATE_DIRECTORY, else ~/.local/state/piezod."""
         if self.daemon.state_dir is not None:
@@ -147,12 +191,49 @@ class PiezodConfig(_Strict):
         return DEFAULT_STATE_DIR.expanduser()
 
 
-def load_config(path: str | Path | None) -> PiezodConfig:
-    """The configuration in ``path`` (TOML), or the defaults when ``path`` is None.
+SYSTEM_CONFIG = Path("/etc/piezod/piezod.toml")
+ENV_PREFIX = "PIEZOD_"
+
+
+def find_config(given: str | Path | None, environ: Mapping[str, str] | None = None) -> Path | None:
+    """The file to read: ``--config``, else $PIEZOD_CONFIG, else /etc/piezod/piezod.toml if it exists, else none."""
+    environ = os.environ if environ is None else environ
+    if given is not None:
+        return Path(given)
+    if environ.get("PIEZOD_CONFIG"):
+        return Path(environ["PIEZOD_CONFIG"])
+    return SYSTEM_CONFIG if SYSTEM_CONFIG.exists() else None
+
+
+def load_config(path: str | Path | None, environ: Mapping[str, str] | None = None) -> PiezodConfig:
+    """The configuration in ``path`` (TOML), or the defaults when ``path`` is None; then PIEZOD_* overrides.
+
+    Every setting of ``[daemon]`` can be overridden by ``PIEZOD_<NAME>`` (PIEZOD_LISTEN_PORT=9000,
+    PIEZOD_API_KEY_FILE=...), which is how a service unit or a container adjusts one setting.
 
     Raises:
-        ConfigError: naming the file, and the setting and what is wrong with it.
+        ConfigError: naming the file (or variable), and the setting and what is wrong with it.
     """
+    config = _load_file(path)
+    environ = os.environ if environ is None else environ
+    overrides = {
+        name: environ[ENV_PREFIX + name.upper()]
+        for name in DaemonSettings.model_fields
+        if environ.get(ENV_PREFIX + name.upper())
+    }
+    if overrides:
+        try:
+            daemon = DaemonSettings.model_validate(
+                {**config.daemon.model_dump(exclude_none=True), **overrides}, strict=False
+            )
+        except ValidationError as err:
+            names = ", ".join(ENV_PREFIX + n.upper() for n in overrides)
+            raise ConfigError(f"environment ({names}): {describe_validation_error(err)}") from err
+        config = config.model_copy(update={"daemon": daemon})
+    return config
+
+
+def _load_file(path: str | Path | None) -> PiezodConfig:
     if path is None:
         return PiezodConfig()
     path = Path(path)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,11 +20,12 @@ from piezod.config import PiezodConfig, RobotConfig
 from piezod.emulator.board import Emulator, EmulatorConfig
 from piezod.emulator.motion import MotionConfig
 from piezod.errors import ConfigError, InputError
-from piezod.jobs.manager import JobManager, RobotSlot
+from piezod.jobs.manager import PLANNER_MODULES, JobManager, RobotSlot
 from piezod.jobs.store import JobStore
-from piezod.links import create_link
+from piezod.links import WireModel, create_link
 from piezod.links.base import Link
 from piezod.links.loopback import LoopbackLink
+from piezod.offload import ChildPool
 from piezod.segments import Calibration
 from piezod.streaming import Port, Robot, StreamConfig
 
@@ -52,19 +54,24 @@ class Daemon:
             robot = Robot(robot_config.name, port, robot_config.node_id, calibration, self.stream_config)
             self.robots[robot.name] = robot
             slots[robot.name] = RobotSlot(robot, self.emulators.get(robot.name))
-        self.manager = JobManager(self.store, slots)
+        settings = self.config.daemon
+        planners = ChildPool(settings.planner_processes or os.cpu_count() or 1, preload=PLANNER_MODULES)
+        self.manager = JobManager(self.store, slots, max_plan_legs=settings.max_plan_legs, planners=planners)
 
     def _port(self, robot: RobotConfig) -> Port:
         spec = robot.link_spec
         if spec.kind == "loopback":  # an emulated robot on a link of its own
-            host, board = LoopbackLink.pair(f"emulator:{robot.name}")
+            host_options, board_options = _wire(robot.emulator.wire)
+            board_options["record"] = robot.emulator.record
+            host, board = LoopbackLink.pair(f"emulator:{robot.name}", host=host_options, board=board_options)
             self._emulate(robot, board)
             port = Port(host, reconnect_interval_s=self.stream_config.reconnect_interval_s)
             self.ports[f"loopback:{robot.name}"] = port
             return port
         key = str(spec)
         if robot.emulated:  # a board of its own on a shared (virtual) bus
-            self._emulate(robot, create_link(spec, node_ids=[robot.node_id], side="board"))
+            board_link = create_link(spec, node_ids=[robot.node_id], side="board", record=robot.emulator.record)
+            self._emulate(robot, board_link)
         if key not in self.ports:
             options: dict[str, object] = {}
             if spec.kind == "can":
@@ -108,6 +115,7 @@ class Daemon:
     async def start(self) -> None:
         """Store first (a database that cannot open stops the start), then emulators, links, robots, jobs."""
         self.store.open()
+        await self.manager.planners.warm_up()  # the planners' forkserver imports numpy and scipy once, now
         loop = asyncio.get_running_loop()
         for name, emulator in self.emulators.items():
             self._emulator_tasks.append(loop.create_task(emulator.run(), name=f"emulator {name}"))
@@ -132,6 +140,17 @@ class Daemon:
         self.store.close()
 
 
+def _wire(setting: str | None) -> tuple[dict[str, object], dict[str, object]]:
+    """Link options for the wire-time model: one model for a CAN bus (both ends share it), one per serial direction."""
+    if setting is None:
+        return {}, {}
+    kind, rate = setting.split(":")
+    if kind == "can":
+        bus = WireModel(bitrate=int(rate))
+        return {"wire": bus}, {"wire": bus}
+    return {"wire": WireModel(baud=int(rate))}, {"wire": WireModel(baud=int(rate))}
+
+
 def _calibration(robot: RobotConfig) -> Calibration:
     try:
         return robot.calibration.build()
@@ -144,23 +163,3 @@ def _listen_to(link: Link, node_id: int) -> None:
     node_ids = getattr(link, "node_ids", None)
     if node_ids is not None and node_id not in node_ids:
         link.node_ids = sorted({*node_ids, node_id})  # type: ignore[attr-defined]
-
-
-async def serve(daemon: Daemon, *, ready: asyncio.Event | None = None) -> None:
-    """Run ``daemon`` until SIGINT or SIGTERM, then close it cleanly."""
-    import signal
-
-    loop = asyncio.get_running_loop()
-    stopping = asyncio.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(signum, stopping.set)
-    await daemon.start()
-    names = ", ".join(f"{name} ({robot.port.link.name}, node {robot.node_id})" for name, robot in daemon.robots.items())
-    log.info("piezod daemon: state in %s; robots: %s", daemon.state_dir, names)
-    if ready is not None:
-        ready.set()
-    try:
-        await stopping.wait()
-    finally:
-        log.info("piezod daemon: stopping")
-        await daemon.close()

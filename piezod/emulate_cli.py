@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     run = parser.add_argument_group("running")
     run.add_argument("--execution-speed", type=float, default=1.0, help="run segments this many times faster")
     run.add_argument("--log", type=Path, help="write every executed segment to this CSV file")
+    run.add_argument(
+        "--record", type=Path, help="record every frame, timestamped, to this file (.log candump, .asc, .blf, .csv)"
+    )
     run.add_argument("--drop", type=float, default=0.0, help="drop this fraction of the frames it sends")
     run.add_argument("--quiet", action="store_true", help="no status line each second")
 
@@ -78,19 +81,21 @@ def build(args: argparse.Namespace) -> tuple[Emulator, Link, str]:
     if args.link:
         spec = LinkSpec.parse(args.link)
         if spec.kind == "serial":
-            link = create_link(spec, side="board", baudrate=args.baud, faults=faults)
+            link = create_link(spec, side="board", baudrate=args.baud, faults=faults, record=args.record)
         else:
-            link = create_link(spec, side="board", bitrate=args.bitrate, node_ids=[args.node], faults=faults)
+            link = create_link(
+                spec, side="board", bitrate=args.bitrate, node_ids=[args.node], faults=faults, record=args.record
+            )
         description = f"on {spec}"
     elif args.serial_pty:
         from piezod.links.pty import PtySerialLink
 
-        link = PtySerialLink(faults=faults)
+        link = PtySerialLink(faults=faults, record=args.record)
         description = "serial framing on {path} (pyserial: serial:{path})"
     else:
         from piezod.emulator.slcan_adapter import SlcanAdapterLink
 
-        link = SlcanAdapterLink(node_ids=[args.node], faults=faults)
+        link = SlcanAdapterLink(node_ids=[args.node], faults=faults, record=args.record)
         description = "slcan adapter on {path} (python-can: interface='slcan', channel='{path}')"
     return Emulator(link, config), link, description
 

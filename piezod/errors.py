@@ -7,6 +7,7 @@
     │   ├── ParameterError         a planning parameter out of range (ε, α, m, s, start, ...)
     │   └── ConfigError            the daemon's configuration file is unusable
     ├── PlanningError              the planner could not do its work (for example, too large)
+    ├── OffloadError               a worker process (planning, plots) died or could not answer
     ├── LinkError                  a link to a driver board failed or was misused
     │   ├── LinkClosedError        the link is closed (or was closed while waiting)
     │   ├── LinkLostError          the device went away: unplugged, port closed, bus error
@@ -18,7 +19,8 @@
     ├── JobError                   a job cannot do what was asked
     │   ├── JobNotFoundError       no job with that id (or no robot with that name)
     │   └── JobStateError          not allowed in the job's state (cancel a completed job, ...)
-    └── StoreError                 the job database failed: reported, never swallowed
+    ├── StoreError                 the job database failed: reported, never swallowed
+    └── ClientError                the REST API refused a request, or the daemon cannot be reached
 
 Errors of the libraries underneath are translated where piezod calls them,
 with ``raise ... from err``; HTTP status codes are chosen only in ``piezod.api``.
@@ -57,6 +59,10 @@ class ConfigError(InputError):
 
 class PlanningError(PiezodError):
     """The planner could not complete its work for a reason other than bad input."""
+
+
+class OffloadError(PiezodError):
+    """A child process doing CPU-bound work for the daemon died or could not send its result back."""
 
 
 class LinkError(PiezodError):
@@ -109,3 +115,15 @@ class JobStateError(JobError):
 
 class StoreError(PiezodError):
     """The job database failed (disk full, corrupt, locked): the operation did not happen."""
+
+
+class ClientError(PiezodError):
+    """The daemon refused a request (``status`` is its HTTP status) or could not be reached (``status`` is None).
+
+    The message is the server's ``detail`` text; ``field`` is the request field it names, if any.
+    """
+
+    def __init__(self, message: str, *, status: int | None = None, field: str | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+        self.field = field

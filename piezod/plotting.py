@@ -6,7 +6,8 @@ display), so it runs in the daemon and on machines without a screen.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import io
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -120,6 +121,28 @@ def plan_figure(
     figure = _figure(8, 6)
     draw_plan(figure.add_subplot(), curve, plan, unit=unit, executed=executed, executed_label=executed_label)
     return figure
+
+
+def plan_png(
+    build_curve: Callable[[], Curve],
+    plan: Plan,
+    *,
+    title: str,
+    unit: str = "",
+    executed: np.ndarray | None = None,
+    dpi: int = 110,
+) -> bytes:
+    """A plan's picture as PNG bytes, with ``title`` above the plan's own.
+
+    It takes the curve's factory (``JobRequest.build_curve``), not the curve, because it runs in
+    worker processes (``piezod.offload``) and a parsed expression does not pickle.
+    """
+    figure = plan_figure(build_curve(), plan, unit=unit, executed=executed)
+    axes = figure.axes[0]
+    axes.set_title(f"{title}\n{axes.get_title()}", fontsize=9)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=dpi)
+    return buffer.getvalue()
 
 
 def panels_figure(panels: Sequence[tuple[str, Curve, Plan]], columns: int = 2) -> Figure:

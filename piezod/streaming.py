@@ -66,6 +66,10 @@ from piezod.segments import Calibration, SegmentSpec
 
 log = logging.getLogger(__name__)
 
+# Frames a robot sends before it lets the event loop run others: a full credit window of 128
+# segments in one go kept the loop for tens of ms (GET p99 78 ms in bench/api_bench.py).
+SEND_BURST = 16
+
 
 class Outcome(enum.StrEnum):
     """How a stream ended; the job takes the same name as its state."""
@@ -92,6 +96,7 @@ class Progress:
     """Where a stream stands; ``trace_um`` holds the positions reached since the last report."""
 
     segments_sent: int
+    segments_acked: int  # in the board's queue or done
     segments_done: int
     leg: int  # the leg of the last segment executed (0 before the first)
     position_um: tuple[float, float]
@@ -115,10 +120,12 @@ ProgressCallback = Callable[[Progress], None]
 @dataclass
 class _Job:
     specs: Iterator[SegmentSpec]
+    calibration: Calibration
     on_progress: ProgressCallback | None
     done: asyncio.Future[StreamResult]
     pending: deque[tuple[int, SegmentSpec]] = field(default_factory=deque)  # sent, not yet executed
     sent: int = 0
+    first_seq: int | None = None
     executed: int = 0
     leg: int = 0
     queued_us: int = 0  # excitation sent before START
@@ -179,6 +186,14 @@ class Port:
             return False
         return True
 
+    def send_urgent(self, message: Message, node_id: int) -> None:
+        """Send now if the link takes it at once (``Link.send_urgent``), or else as soon as the loop can."""
+        if self.link.send_urgent(message, node_id):
+            return
+        task = asyncio.get_running_loop().create_task(self.send(message, node_id))
+        self._estop_tasks.add(task)
+        task.add_done_callback(self._estop_tasks.discard)
+
     async def _read(self) -> None:
         loop = asyncio.get_running_loop()
         while not self._closing:
@@ -214,9 +229,7 @@ class Port:
 
     def estop_all(self, reason: str = "ESTOP of every robot") -> None:
         """ESTOP to every board on this link at once: one broadcast frame, and each board's own."""
-        task = asyncio.get_running_loop().create_task(self.send(Estop(0), BROADCAST_NODE))
-        self._estop_tasks.add(task)
-        task.add_done_callback(self._estop_tasks.discard)
+        self.send_urgent(Estop(0), BROADCAST_NODE)
         for robot in self.robots.values():
             robot.estop(reason)
 
@@ -241,10 +254,11 @@ class Robot:
         self._wakeup = asyncio.Event()
         self._connected = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
-        self._estop_tasks: set[asyncio.Task[bool]] = set()
         self._command_waiters: dict[int, asyncio.Future[str | None]] = {}
         self._incompatible = ""
         self._needs_stop = True  # make sure the board is stopped before the first job after (re)connecting
+        self.on_change: Callable[[Robot], None] | None = None  # connected, board state or ESTOP changed
+        self._last_seen: tuple[bool, BoardState | None, bool] = (False, None, False)
         port.attach(self)
 
     # --- lifecycle ----------------------------------------------------------------------------------
@@ -295,8 +309,8 @@ class Robot:
         if self._incompatible:
             raise BoardIncompatibleError(self._incompatible)
 
-    def check_calibration(self) -> None:
-        """Every segment this robot's calibration makes must be one the board accepts.
+    def check_calibration(self, calibration: Calibration | None = None) -> None:
+        """Every segment this calibration (default: the robot's) makes must be one the board accepts.
 
         All of a job's segments share the calibration's amplitude and frequency and use
         sectors 1..m, so checking those checks every segment without building them.
@@ -304,7 +318,7 @@ class Robot:
         info, limits = self.session.info, self.session.limits
         if info is None or limits is None:
             raise BoardUnavailableError(f"robot {self.name}: not connected")
-        c = self.calibration
+        c = calibration or self.calibration
         if info.sectors != c.sectors:
             raise BoardIncompatibleError(
                 f"robot {self.name}: the board has {info.sectors} sectors, the calibration {c.sectors}"
@@ -323,6 +337,7 @@ class Robot:
         self,
         specs: Iterable[SegmentSpec],
         *,
+        calibration: Calibration | None = None,
         start_um: tuple[float, float] | None = None,
         on_progress: ProgressCallback | None = None,
     ) -> StreamResult:
@@ -333,13 +348,14 @@ class Robot:
         """
         if self._job is not None:
             raise BoardUnavailableError(f"robot {self.name} is already running a job")
+        calibration = calibration or self.calibration
         await self.wait_connected()
-        self.check_calibration()
+        self.check_calibration(calibration)
         await self._prepare_board()
         loop = asyncio.get_running_loop()
         if start_um is not None:
             self.position_um = start_um
-        job = _Job(iter(specs), on_progress, loop.create_future(), next_progress=loop.time())
+        job = _Job(iter(specs), calibration, on_progress, loop.create_future(), next_progress=loop.time())
         self._job = job
         self._wakeup.set()
         return await job.done
@@ -349,11 +365,10 @@ class Robot:
         loop = asyncio.get_running_loop()
         message = self.session.estop(loop.time())
         self.estopped = True  # latched here at once, before the board's STATUS confirms it
-        task = loop.create_task(self.port.send(message, self.node_id))
-        self._estop_tasks.add(task)
-        task.add_done_callback(self._estop_tasks.discard)
+        self.port.send_urgent(message, self.node_id)  # before this step of the loop ends, if it can
         if self._job is not None:
             self._end(Outcome.ESTOPPED, reason)
+        self._note_change()
         self._wakeup.set()
 
     async def hold(self) -> None:
@@ -380,6 +395,7 @@ class Robot:
             await self._status_shows(lambda state: state is BoardState.ESTOP, "the ESTOP")
         await self._command(ClearFault)
         self.estopped = False
+        self._note_change()
         # the board's ACK confirms the command ahead of the STATUS that shows it: wait for that too
         await self._status_shows(lambda state: state not in (BoardState.ESTOP, BoardState.FAULT), "the fault cleared")
 
@@ -429,9 +445,13 @@ class Robot:
                 self.session.connect(now)  # keep asking; the board answers when it is back
             self._fill(now)
             self._wakeup.clear()
-            for message in self.session.outgoing():
+            for count, message in enumerate(self.session.outgoing(), start=1):
                 if not await self.port.send(message, self.node_id):
                     break
+                if count % SEND_BURST == 0:
+                    await asyncio.sleep(0)  # the API, an ESTOP and the other robots get the loop between bursts
+                    if self.estopped:
+                        break  # the rest would only be refused by the latched board
             job = self._job
             if job is not None and job.on_progress is not None and loop.time() >= job.next_progress:
                 job.next_progress = loop.time() + self.config.progress_interval_s
@@ -460,6 +480,8 @@ class Robot:
                 break
             seq = session.send_segment(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, now)
             job.pending.append((seq, spec))
+            if job.first_seq is None:
+                job.first_seq = seq
             job.last_seq = seq
             job.sent += 1
             job.queued_us += spec.duration_us
@@ -488,6 +510,7 @@ class Robot:
             self._end(Outcome.INTERRUPTED, f"link lost: {reason}")
         self._connected.clear()
         self._needs_stop = True
+        self._note_change()
         self._wakeup.set()
 
     def _link_up(self, now: float) -> None:
@@ -497,6 +520,17 @@ class Robot:
     # --- events -----------------------------------------------------------------------------------------
 
     def _handle(self, events: list[Event], now: float) -> None:
+        self._dispatch(events, now)
+        self._note_change()
+
+    def _note_change(self) -> None:
+        seen = (self.session.ready, self.board_state, self.estopped)
+        if seen != self._last_seen:
+            self._last_seen = seen
+            if self.on_change is not None:
+                self.on_change(self)
+
+    def _dispatch(self, events: list[Event], now: float) -> None:
         for event in events:
             if isinstance(event, Connected):
                 self._on_connected(event.info, event.limits)
@@ -559,7 +593,7 @@ class Robot:
         job = self._job
         if job is None:
             return
-        cal = self.calibration
+        cal = job.calibration
         x, y = self.position_um
         while job.pending and seq_diff(job.pending[0][0], done_seq) <= 0:
             _, spec = job.pending.popleft()
@@ -616,12 +650,18 @@ class Robot:
         )
         self._wakeup.set()
 
+    def _acked(self, job: _Job) -> int:
+        acked = self.session.acked_seq
+        if job.first_seq is None or acked is None:
+            return job.executed
+        return min(max(seq_diff(acked, job.first_seq) + 1, job.executed), job.sent)
+
     def _report(self, job: _Job) -> None:
         if job.on_progress is None:
             job.trace.clear()
             return
         trace, job.trace = tuple(job.trace), []
-        job.on_progress(Progress(job.sent, job.executed, job.leg, self.position_um, trace))
+        job.on_progress(Progress(job.sent, self._acked(job), job.executed, job.leg, self.position_um, trace))
 
     # --- helpers ------------------------------------------------------------------------------------------
 

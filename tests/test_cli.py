@@ -115,3 +115,10 @@ def test_console_entry_point_is_installed() -> None:
     assert script.exists(), "pip install puts a 'piezod' command beside python"
     result = subprocess.run([str(script), "--version"], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0 and result.stdout.startswith("piezod ")
+
+
+def test_the_cli_repeats_the_planners_sector_range() -> None:
+    from piezod import cli
+    from piezod.planning import switching_leg
+
+    assert (cli.MIN_SECTORS, cli.MAX_SECTORS) == (switching_leg.MIN_SECTORS, switching_leg.MAX_SECTORS)

@@ -19,7 +19,10 @@ def test_package_never_calls_eval_exec_or_compile() -> None:
             if isinstance(node, ast.Call):
                 func = node.func
                 name = func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else ""
-                if name in FORBIDDEN_CALLS:
+                is_regex = (
+                    isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name) and func.value.id == "re"
+                )
+                if name in FORBIDDEN_CALLS and not is_regex:
                     offenders.append(f"{path.relative_to(root)}:{node.lineno} {name}()")
             if isinstance(node, ast.Import | ast.ImportFrom):
                 names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]

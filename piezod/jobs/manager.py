@@ -1,7 +1,8 @@
 """Running jobs: one queue per robot, one job at a time per robot, robots in parallel.
 
 A job is accepted (and stored) by ``submit``; its robot's worker takes the oldest queued
-job, plans it (in a thread: planning 10⁵ legs takes seconds), turns the plan into segments
+job, plans it (in a worker process: planning 10⁵ legs takes seconds of CPU that the event
+loop must not lose), turns the plan into segments
 lazily and streams them. Every transition and the progress go to the store as they
 happen, so a restart finds each job as it was: the store's ``recover`` marks the one that
 was running ``interrupted`` and the queue carries on.
@@ -11,8 +12,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
+import os
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -27,19 +30,25 @@ from piezod.errors import (
     InputError,
     JobNotFoundError,
     JobStateError,
+    OffloadError,
     ParameterError,
     PiezodError,
     StoreError,
 )
+from piezod.events import EventBus
 from piezod.jobs.model import Job, JobEvent, JobRequest, JobState, Progress
+from piezod.jobs.prepare import check_curve, plan_job
 from piezod.jobs.store import JobStore
+from piezod.offload import ChildPool
+from piezod.planning.curves import Curve
 from piezod.planning.plan import Plan, PlanStatus
-from piezod.planning.switching_leg import plan_switching_legs
-from piezod.segments import ShortLeg, check_plan_fits, plan_segments, summarise
+from piezod.segments import Calibration, plan_segments
 from piezod.streaming import Outcome, Robot, StreamResult
 from piezod.streaming import Progress as StreamProgress
 
 log = logging.getLogger(__name__)
+
+PLANNER_MODULES = ["piezod.jobs.prepare"]  # what the planners' forkserver imports once
 
 Clock = Callable[[], float]
 
@@ -62,15 +71,32 @@ class Live:
     planning_fraction: float = 0.0
     plan: Plan | None = None
     cancel_requested: bool = False
+    progress: StreamProgress | None = None  # the latest report of a running stream
+    planning: asyncio.Future[tuple[Plan, dict[str, Any]]] | None = None  # cancelled to kill the planner
 
 
 class JobManager:
-    def __init__(self, store: JobStore, slots: dict[str, RobotSlot], *, clock: Clock = time.time) -> None:
+    def __init__(
+        self,
+        store: JobStore,
+        slots: dict[str, RobotSlot],
+        *,
+        clock: Clock = time.time,
+        bus: EventBus | None = None,
+        max_plan_legs: int = 200_000,
+        planners: ChildPool | None = None,
+    ) -> None:
         self.store = store
+        self.planners = planners or ChildPool(os.cpu_count() or 1, preload=PLANNER_MODULES)
         self.slots = slots
         self.clock = clock
+        self.bus = bus or EventBus()
+        self.max_plan_legs = max_plan_legs
         self.live: dict[int, Live] = {}
+        self.estops = 0
         self._closing = False
+        for slot in slots.values():
+            slot.robot.on_change = self._robot_changed
 
     # --- lifecycle ------------------------------------------------------------------------------------
 
@@ -87,6 +113,9 @@ class JobManager:
     async def close(self, grace_s: float = 5.0) -> None:
         """Stop taking jobs; stop running ones on their boards (they end ``interrupted``); then the workers."""
         self._closing = True
+        for live in self.live.values():
+            if live.planning is not None:
+                live.planning.cancel()  # its job goes back to the queue
         for slot in self.slots.values():
             slot.wakeup.set()
             if slot.robot.busy:
@@ -103,16 +132,29 @@ class JobManager:
 
     # --- what users ask for -------------------------------------------------------------------------------
 
-    def submit(self, request: JobRequest) -> Job:
-        """Accept a job: checked against its robot, stored durably, queued.
+    def check(self, request: JobRequest) -> tuple[Curve, Calibration]:
+        """Everything about a request that can be known before planning; raises what the API turns into a 4xx.
+
+        Returns the curve and the calibration the job will run with (the robot's, with the
+        request's excitation overrides).
 
         Raises:
             JobNotFoundError: no robot of that name.
-            InputError: the curve cannot be parsed, or α / sectors contradict the robot.
-            StoreError: the database could not store it (then it was not accepted).
+            InputError: the curve cannot be parsed or is not smooth (sampled over its whole range),
+                α / sectors contradict the robot, the excitation is invalid, or the curve is far
+                too long for ε.
         """
-        slot = self._slot(request.robot)
-        calibration = slot.robot.calibration
+        calibration = self.calibration_for(request)  # the robot first: an unknown one is the first thing to say
+        return check_curve(request, self.max_plan_legs), calibration
+
+    def calibration_for(self, request: JobRequest) -> Calibration:
+        """The calibration a request runs with: its robot's, with the request's overrides; checked against it.
+
+        Raises:
+            JobNotFoundError: no robot of that name.
+            ParameterError: α / sectors contradict the robot, step_um < epsilon_um, a bad excitation.
+        """
+        calibration = self._slot(request.robot).robot.calibration
         if request.sectors is not None and request.sectors != calibration.sectors:
             raise ParameterError(
                 f"robot {request.robot} has {calibration.sectors} sectors, not {request.sectors}", field="sectors"
@@ -125,10 +167,47 @@ class JobManager:
             )
         if request.step_um is not None and request.step_um < request.epsilon_um:
             raise ParameterError("step_um must be at least epsilon_um", field="step_um")
-        request.build_curve()  # parse errors and bad ranges are the submitter's, now, not the planner's later
-        job = self.store.add(request, self.clock())
-        slot.wakeup.set()
+        overrides: dict[str, Any] = {}
+        if request.amplitude_v is not None:
+            overrides["amplitude_v"] = request.amplitude_v
+        if request.frequency_hz is not None:
+            overrides["frequency_hz"] = request.frequency_hz
+        if overrides:
+            calibration = dataclasses.replace(calibration, **overrides)
+        return calibration
+
+    def submit(self, request: JobRequest) -> Job:
+        """Accept a job (``accept``) and queue it (``announce``)."""
+        job = self.accept(request)
+        self.announce(job)
         return job
+
+    def accept(self, request: JobRequest) -> Job:
+        """Check a job (see ``check``) and store it durably; thread-safe, so the API runs it off the event loop.
+
+        Raises:
+            JobNotFoundError, InputError: see ``check``.
+            StoreError: the database could not store it (then it was not accepted).
+        """
+        self.check(request)
+        return self.store.add(request, self.clock())
+
+    def announce(self, job: Job) -> None:
+        """Tell watchers about an accepted job and wake its robot's queue (in the event loop's thread)."""
+        self.bus.publish("job", job=job.id, robot=job.robot, state=str(job.state), reason=job.reason)
+        self._slot(job.robot).wakeup.set()
+
+    async def dry_run(self, request: JobRequest) -> tuple[Plan, dict[str, Any]]:
+        """Plan without moving anything (in a worker process); raises InputError for a plan over the limit."""
+        calibration = self.calibration_for(request)
+        plan, summary = await self.planners.run(plan_job, request, calibration, self.max_plan_legs, check=True)
+        if plan.switching_points > self.max_plan_legs:
+            raise ParameterError(
+                f"the plan needs more than {self.max_plan_legs} legs (max_plan_legs): "
+                "use a larger ε or a shorter curve",
+                field="epsilon_um",
+            )
+        return plan, summary
 
     def get(self, job_id: int) -> Job:
         return self.store.get(job_id)
@@ -157,8 +236,11 @@ class JobManager:
             raise JobStateError(f"job {job_id} is already {job.state}")
         slot = self._slot(job.robot)
         if job.state is JobState.QUEUED:
-            return self.store.transition(job_id, JobState.CANCELLED, self.clock(), reason)
-        self.live.setdefault(job_id, Live()).cancel_requested = True
+            return self._transition(job_id, JobState.CANCELLED, reason)
+        live = self.live.setdefault(job_id, Live())
+        live.cancel_requested = True
+        if live.planning is not None:
+            live.planning.cancel()
         if job.state in (JobState.RUNNING, JobState.PAUSED) and slot.current == job_id:
             await slot.robot.stop(reason)
         return self.store.get(job_id)
@@ -166,15 +248,16 @@ class JobManager:
     async def pause(self, job_id: int) -> Job:
         job, slot = self._running(job_id, JobState.RUNNING, "pause")
         await slot.robot.hold()
-        return self.store.transition(job.id, JobState.PAUSED, self.clock(), "paused by the user")
+        return self._transition(job.id, JobState.PAUSED, "paused by the user")
 
     async def resume(self, job_id: int) -> Job:
         job, slot = self._running(job_id, JobState.PAUSED, "resume")
         await slot.robot.resume()
-        return self.store.transition(job.id, JobState.RUNNING, self.clock(), "resumed by the user")
+        return self._transition(job.id, JobState.RUNNING, "resumed by the user")
 
     def estop(self, robot: str | None = None, reason: str = "ESTOP by the user") -> list[str]:
         """Emergency stop of one robot or of all, at once; returns the robots stopped."""
+        self.estops += 1
         if robot is not None:
             self._slot(robot).robot.estop(reason)
             return [robot]
@@ -200,7 +283,7 @@ class JobManager:
 
     async def _work(self, name: str, slot: RobotSlot) -> None:
         while not self._closing:
-            queued = self.store.queued(name)
+            queued = self.store.queued(name, limit=1)
             if not queued:
                 slot.wakeup.clear()
                 await slot.wakeup.wait()
@@ -228,104 +311,107 @@ class JobManager:
     async def _run(self, job: Job, slot: RobotSlot) -> None:
         live = self.live.setdefault(job.id, Live())
         store, robot = self.store, slot.robot
-        store.transition(job.id, JobState.PLANNING, self.clock(), f"planning for robot {robot.name}")
-        try:
-            plan = await asyncio.to_thread(self._plan, job.request, robot, live)
-        except _PlanningCancelledError:
-            if self._closing:
-                store.transition(job.id, JobState.QUEUED, self.clock(), "requeued: the daemon was stopped")
-            else:
-                store.transition(job.id, JobState.CANCELLED, self.clock(), "cancelled by the user while planning")
-            return
-        except PiezodError as err:
-            store.transition(job.id, JobState.FAILED, self.clock(), f"planning failed: {err}")
-            return
-        if live.cancel_requested:
-            store.transition(job.id, JobState.CANCELLED, self.clock(), "cancelled by the user while planning")
-            return
-        if self._closing:
-            store.transition(job.id, JobState.QUEUED, self.clock(), "requeued: the daemon was stopped")
-            return
-        if plan.status is not PlanStatus.REACHED or plan.start_point is None:
-            store.save_plan(job.id, plan, self._summary(plan, robot, []))
-            store.transition(job.id, JobState.FAILED, self.clock(), f"the plan did not reach the goal: {plan.reason}")
-            return
-        short: list[ShortLeg] = []
-        summary = self._summary(plan, robot, short)
-        live.plan = plan
-        store.save_plan(job.id, plan, summary)
-        store.update_progress(job.id, Progress(segments_total=summary["segments"]), self.clock())
-        legs = f"{plan.switching_points} legs, {summary['segments']} segments"
-        store.transition(job.id, JobState.READY, self.clock(), legs)
-        try:
-            await robot.wait_connected()
-            robot.check_calibration()
-        except BoardError as err:
-            store.transition(job.id, JobState.FAILED, self.clock(), str(err))
-            return
-        if live.cancel_requested:
-            store.transition(job.id, JobState.CANCELLED, self.clock(), "cancelled by the user before it started")
-            return
-        if slot.emulator is not None:
-            slot.emulator.place(plan.start_point)  # an emulated robot is put at the start, as a person would
-        recorder = _ProgressRecorder(store, job.id, summary["segments"], self.clock)
-        store.append_trace(job.id, np.array([plan.start_point]))
-        running = asyncio.ensure_future(
-            robot.stream(plan_segments(plan, robot.calibration), start_um=plan.start_point, on_progress=recorder)
-        )
-        store.transition(job.id, JobState.RUNNING, self.clock(), f"streaming {summary['segments']} segments")
-        try:
-            result = await running
-        except BoardError as err:
-            store.transition(job.id, JobState.FAILED, self.clock(), str(err))
-            return
-        recorder.final(result)
-        state = JobState(result.outcome.value)
-        current = store.get(job.id).state
-        if current is not state:
-            store.transition(job.id, state, self.clock(), result.reason)
-        log.info("job %d (%s): %s: %s", job.id, robot.name, state, result.reason)
-
-    def _plan(self, request: JobRequest, robot: Robot, live: Live) -> Plan:
-        calibration = robot.calibration
+        self._transition(job.id, JobState.PLANNING, f"planning for robot {robot.name}")
 
         def progress(fraction: float) -> None:
             live.planning_fraction = fraction
-            if live.cancel_requested or self._closing:
-                raise _PlanningCancelledError  # unwinds the planner's thread from its progress report
 
-        plan = plan_switching_legs(
-            request.build_curve(),
-            epsilon=request.epsilon_um,
-            alpha_deg=calibration.alpha_deg,
-            sectors=calibration.sectors,
-            start=request.start,
-            step=request.step_um,
-            on_progress=progress,
-        )
-        check_plan_fits(plan, calibration)
-        live.planning_fraction = 1.0
-        return plan
-
-    @staticmethod
-    def _summary(plan: Plan, robot: Robot, short: list[ShortLeg]) -> dict[str, Any]:
-        summary: dict[str, Any] = {
-            "status": str(plan.status),
-            "reason": plan.reason,
-            "switching_points": plan.switching_points,
-            "length_um": plan.total_length,
-            "start_um": list(plan.start_point) if plan.start_point else None,
-            "end_um": list(plan.end_point) if plan.end_point else None,
-        }
-        if plan.status is PlanStatus.REACHED and plan.start_point is not None:
-            segments = summarise(plan_segments(plan, robot.calibration, short), robot.calibration, plan.start_point)
-            summary.update(
-                segments=segments.count,
-                duration_s=segments.duration_s,
-                expected_end_um=list(segments.end_um),
-                short_legs=[{"leg": s.leg, "length_um": s.length_um, "duration_us": s.duration_us} for s in short],
+        try:
+            calibration = self.calibration_for(job.request)  # the robot may have changed since it was accepted
+            live.planning = asyncio.ensure_future(
+                self.planners.run(plan_job, job.request, calibration, self.max_plan_legs, on_progress=progress)
             )
-        return summary
+            plan, summary = await live.planning
+        except asyncio.CancelledError:
+            current = asyncio.current_task()
+            if current is not None and current.cancelling():
+                raise  # the worker itself is cancelled, not just its planning
+            if self._closing:
+                self._transition(job.id, JobState.QUEUED, "requeued: the daemon was stopped")
+            else:
+                self._transition(job.id, JobState.CANCELLED, "cancelled by the user while planning")
+            return
+        except OffloadError as err:
+            if self._closing:  # the service manager may stop the planner's process first
+                self._transition(job.id, JobState.QUEUED, "requeued: the daemon was stopped")
+            else:
+                self._transition(job.id, JobState.FAILED, f"planning failed: {err}")
+            return
+        except PiezodError as err:
+            self._transition(job.id, JobState.FAILED, f"planning failed: {err}")
+            return
+        finally:
+            live.planning = None
+        live.planning_fraction = 1.0
+        if live.cancel_requested:
+            self._transition(job.id, JobState.CANCELLED, "cancelled by the user while planning")
+            return
+        if self._closing:
+            self._transition(job.id, JobState.QUEUED, "requeued: the daemon was stopped")
+            return
+        if plan.switching_points > self.max_plan_legs:
+            self._transition(
+                job.id, JobState.FAILED, f"the plan needs more than {self.max_plan_legs} legs (max_plan_legs)"
+            )
+            return
+        if plan.status is not PlanStatus.REACHED or plan.start_point is None:
+            await asyncio.to_thread(store.save_plan, job.id, plan, summary)
+            self._transition(job.id, JobState.FAILED, f"the plan did not reach the goal: {plan.reason}")
+            return
+        live.plan = plan
+        await asyncio.to_thread(store.save_plan, job.id, plan, summary)  # megabytes for a long plan
+        store.update_progress(job.id, Progress(segments_total=summary["segments"]), self.clock())
+        self._transition(job.id, JobState.READY, f"{plan.switching_points} legs, {summary['segments']} segments")
+        try:
+            await robot.wait_connected()
+            robot.check_calibration(calibration)
+        except BoardError as err:
+            self._transition(job.id, JobState.FAILED, str(err))
+            return
+        if live.cancel_requested:
+            self._transition(job.id, JobState.CANCELLED, "cancelled by the user before it started")
+            return
+        if slot.emulator is not None:
+            slot.emulator.place(plan.start_point)  # an emulated robot is put at the start, as a person would
+        recorder = _ProgressRecorder(self, job.id, summary["segments"], live)
+        store.append_trace(job.id, np.array([plan.start_point]))
+        specs = plan_segments(plan, calibration)
+        running = asyncio.ensure_future(
+            robot.stream(specs, calibration=calibration, start_um=plan.start_point, on_progress=recorder)
+        )
+        self._transition(job.id, JobState.RUNNING, f"streaming {summary['segments']} segments")
+        try:
+            result = await running
+        except BoardError as err:
+            self._transition(job.id, JobState.FAILED, str(err))
+            return
+        recorder.final(result)
+        state = JobState(result.outcome.value)
+        if store.get(job.id).state is not state:
+            self._transition(job.id, state, result.reason)
+        log.info("job %d (%s): %s: %s", job.id, robot.name, state, result.reason)
+
+    # --- events ------------------------------------------------------------------------------------------------
+
+    def _transition(self, job_id: int, state: JobState, reason: str) -> Job:
+        job = self.store.transition(job_id, state, self.clock(), reason)
+        self.bus.publish("job", job=job_id, robot=job.robot, state=str(state), reason=reason)
+        return job
+
+    def _robot_changed(self, robot: Robot) -> None:
+        state = robot.board_state
+        self.bus.publish(
+            "robot",
+            robot=robot.name,
+            connected=robot.connected,
+            board_state=state.name.lower() if state is not None else None,
+            estopped=robot.estopped,
+            link=robot.port.link.name,
+            link_error=robot.port.last_error,
+        )
+        slot = self.slots.get(robot.name)
+        if slot is not None:
+            slot.wakeup.set()  # a queue waiting for its robot looks again
 
     # --- helpers ----------------------------------------------------------------------------------------------
 
@@ -356,38 +442,46 @@ class JobManager:
         return job, slot
 
 
-class _PlanningCancelledError(Exception):
-    """Raised inside the planner's thread to stop it: the job was cancelled or the daemon is stopping."""
-
-
 class _ProgressRecorder:
-    """Writes a running job's progress and its trace to the store, as the streamer reports them."""
+    """Writes a running job's progress and its trace to the store, as the streamer reports them, and tells watchers."""
 
-    def __init__(self, store: JobStore, job_id: int, total: int, clock: Clock) -> None:
-        self.store = store
+    def __init__(self, manager: JobManager, job_id: int, total: int, live: Live) -> None:
+        self.manager = manager
         self.job_id = job_id
         self.total = total
-        self.clock = clock
+        self.live = live
         self.failed: StoreError | None = None
 
     def __call__(self, progress: StreamProgress) -> None:
+        self.live.progress = progress
+        store = self.manager.store
         try:
             if progress.trace_um:
-                self.store.append_trace(self.job_id, np.asarray(progress.trace_um, dtype=np.float64))
-            self.store.update_progress(self.job_id, self._progress(progress), self.clock())
+                store.append_trace(self.job_id, np.asarray(progress.trace_um, dtype=np.float64))
+            store.update_progress(self.job_id, self._progress(progress), self.manager.clock())
         except StoreError as err:  # keep the robot moving; the job's record says what was lost
             if self.failed is None:
                 log.error("job %d: progress not stored: %s", self.job_id, err)
             self.failed = err
+        self.manager.bus.publish(
+            "progress",
+            job=self.job_id,
+            segments_total=self.total,
+            segments_sent=progress.segments_sent,
+            segments_acked=progress.segments_acked,
+            segments_done=progress.segments_done,
+            leg=progress.leg,
+            position_um=list(progress.position_um),
+        )
 
     def _progress(self, progress: StreamProgress) -> Progress:
         return Progress(self.total, progress.segments_sent, progress.segments_done, progress.leg, progress.position_um)
 
     def final(self, result: StreamResult) -> None:
-        self.store.update_progress(
+        self.manager.store.update_progress(
             self.job_id,
             Progress(self.total, result.segments_sent, result.segments_done, result.leg, result.position_um),
-            self.clock(),
+            self.manager.clock(),
         )
 
 

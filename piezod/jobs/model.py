@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from firmware_protocol import MAX_AMPLITUDE_V, MAX_FREQUENCY_HZ
 from piezod.errors import JobStateError
 from piezod.planning.curves import Curve, FunctionCurve, ParametricCurve, PolylineCurve
 
@@ -64,23 +65,30 @@ def check_transition(job_id: int, old: JobState, new: JobState) -> None:
 # --- the request -------------------------------------------------------------------------------------
 
 
-class FunctionCurveSpec(BaseModel):
+class _Body(BaseModel):
+    """Strict: a boolean is not a number, a string is not a number, NaN and infinity are refused."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+
+Point = Annotated[list[float], Field(min_length=2, max_length=2, description="[x, y] in µm")]
+
+
+class FunctionCurveSpec(_Body):
     """y = f(x) from x_start to x_end (the goal), in µm."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     kind: Literal["function"] = "function"
     expr: str = Field(min_length=1, max_length=MAX_EXPRESSION_CHARS, examples=["sin(x)"])
-    x_start: float
-    x_end: float
+    x_start: float = Field(examples=[-3.14159])
+    x_end: float = Field(examples=[3.14159])
 
     def build(self) -> Curve:
         return FunctionCurve(self.expr, self.x_start, self.x_end)
 
 
-class ParametricCurveSpec(BaseModel):
+class ParametricCurveSpec(_Body):
     """x(t), y(t) from t_start to t_end, in µm."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     kind: Literal["parametric"] = "parametric"
     x: str = Field(min_length=1, max_length=MAX_EXPRESSION_CHARS, examples=["cos(t)"])
     y: str = Field(min_length=1, max_length=MAX_EXPRESSION_CHARS, examples=["sin(t)"])
@@ -91,40 +99,47 @@ class ParametricCurveSpec(BaseModel):
         return ParametricCurve(self.x, self.y, self.t_start, self.t_end)
 
 
-class PointsCurveSpec(BaseModel):
+class PolylineCurveSpec(_Body):
     """Waypoints in µm, joined by a C² spline."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-    kind: Literal["points"] = "points"
-    points: list[tuple[float, float]] = Field(min_length=2, max_length=MAX_WAYPOINTS)
+    kind: Literal["polyline", "points"] = "polyline"
+    points: list[Point] = Field(min_length=2, max_length=MAX_WAYPOINTS)
 
     def build(self) -> Curve:
         return PolylineCurve([list(p) for p in self.points])
 
 
-CurveSpec = Annotated[FunctionCurveSpec | ParametricCurveSpec | PointsCurveSpec, Field(discriminator="kind")]
+CurveSpec = Annotated[
+    FunctionCurveSpec | ParametricCurveSpec | PolylineCurveSpec,
+    Field(discriminator="kind", description="the curve to follow, in µm"),
+]
 
 
-class JobRequest(BaseModel):
+class JobRequest(_Body):
     """What a user submits: a robot, a curve and how closely to follow it. Lengths in µm.
 
     α and the sector count belong to the robot (its calibration); give them only to have
-    the daemon check that the robot is the one you planned for.
+    the daemon check that the robot is the one you planned for. Amplitude and frequency
+    default to the robot's calibration.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-    robot: str = Field(min_length=1, max_length=64, examples=["robot1"])
+    robot: str = Field(min_length=1, max_length=64, examples=["emulated"])
     curve: CurveSpec
-    epsilon_um: float = Field(default=0.1, gt=0, description="the tube's half-width ε")
-    step_um: float | None = Field(default=None, gt=0, description="look-ahead s ≥ ε (default ε)")
-    start: Literal["lower", "upper", "curve"] | tuple[float, float] = "lower"
-    alpha_deg: float | None = None
+    epsilon_um: float = Field(default=0.1, gt=0, le=1e6, description="the tube's half-width ε")
+    step_um: float | None = Field(default=None, gt=0, le=1e6, description="look-ahead s ≥ ε (default ε)")
+    start: Literal["lower", "upper", "curve"] | Point = "lower"
+    alpha_deg: float | None = Field(default=None, ge=-3600, le=3600)
     sectors: int | None = Field(default=None, ge=2, le=12)
+    amplitude_v: float | None = Field(default=None, gt=0, le=MAX_AMPLITUDE_V, description="default: the robot's")
+    frequency_hz: int | None = Field(default=None, ge=1, le=MAX_FREQUENCY_HZ, description="default: the robot's")
     name: str | None = Field(default=None, max_length=200, description="a label for people")
 
     def build_curve(self) -> Curve:
         """The curve object; raises ExpressionError or CurveError for a curve the planner cannot use."""
         return self.curve.build()
+
+    def start_spec(self) -> str | tuple[float, float]:
+        return self.start if isinstance(self.start, str) else (self.start[0], self.start[1])
 
 
 # --- the record --------------------------------------------------------------------------------------

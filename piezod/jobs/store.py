@@ -6,9 +6,11 @@ every ``sqlite3.Error`` becomes a ``StoreError`` naming the file. No asyncio, no
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import json
+import os
 import sqlite3
 import threading
 import zipfile
@@ -87,6 +89,11 @@ class JobStore:
         self.path = Path(path)
         self._conn: sqlite3.Connection | None = None
         self._lock = threading.Lock()
+        # group commit: commits counted under _lock; the fsyncs that made them durable, under _sync_done
+        self._committed = 0
+        self._synced = 0
+        self._syncing = False
+        self._sync_done = threading.Condition()
 
     # --- opening and closing -----------------------------------------------------------------------
 
@@ -118,7 +125,9 @@ class JobStore:
             mode = conn.execute("PRAGMA journal_mode = WAL").fetchone()[0]
             if str(mode).lower() != "wal":
                 raise StoreError(f"job store {self.path}: cannot use a write-ahead log (journal mode {mode})")
-            conn.execute("PRAGMA synchronous = FULL")  # WAL's default NORMAL may lose the last commits
+            # NORMAL in WAL mode survives a crash of the process but may lose the last commits to a power
+            # cut; add() syncs the log itself, so an accepted job is on the disk before it returns
+            conn.execute("PRAGMA synchronous = NORMAL")
             conn.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
             conn.execute("PRAGMA foreign_keys = ON")
             with _transaction(conn):
@@ -170,15 +179,67 @@ class JobStore:
     # --- jobs ----------------------------------------------------------------------------------------
 
     def add(self, request: JobRequest, at: float) -> Job:
-        """Accepts a job: queued, with its "accepted" event, both or neither."""
-        with self._write("adding a job") as conn:
+        """Accepts a job: queued, with its "accepted" event, both or neither, and durably (fsync) before it returns.
+
+        Progress and transitions are written with synchronous=NORMAL: a power cut may lose the
+        last of those (the job then shows as interrupted after the restart), never an accepted job.
+        Jobs added at the same time from several threads share one fsync (``_make_durable``).
+        """
+        with self._read("adding a job") as conn, _transaction(conn):
             cursor = conn.execute(
                 "INSERT INTO jobs (robot, state, reason, request, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?)",
                 (request.robot, JobState.QUEUED.value, "accepted", request.model_dump_json(), at, at),
             )
             job_id = int(cursor.lastrowid or 0)
             _record_event(conn, job_id, at, JobState.QUEUED, "accepted")
-            return _get(conn, job_id)
+            job = _get(conn, job_id)
+            self._committed += 1
+            commit = self._committed
+        try:
+            self._make_durable(commit)
+        except StoreError:  # not known to be on the disk, so not accepted: take it back (events cascade)
+            with contextlib.suppress(StoreError), self._write(f"withdrawing job {job_id}") as conn:
+                conn.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
+            raise
+        return job
+
+    def _make_durable(self, commit: int) -> None:
+        """Return once commit number ``commit`` is on the disk: group commit over the write-ahead log.
+
+        A commit in WAL mode appends to the -wal file; with synchronous=NORMAL it is not synced.
+        One fsync of that file makes every commit before it durable, so a caller whose commit an
+        fsync in progress may have missed waits for the next one, which it may start itself.
+        """
+        with self._sync_done:
+            while self._synced < commit:
+                if self._syncing:
+                    self._sync_done.wait()
+                    continue
+                self._syncing = True
+                target = self._committed
+                self._sync_done.release()
+                try:
+                    self._fsync_log()
+                finally:
+                    self._sync_done.acquire()
+                    self._syncing = False
+                    self._sync_done.notify_all()
+                self._synced = max(self._synced, target)
+
+    def _fsync_log(self) -> None:
+        # a checkpoint that emptied the log has synced the database itself; the log may then be gone
+        for path in (self.path.with_name(self.path.name + "-wal"), self.path):
+            try:
+                fd = os.open(path, os.O_RDONLY)
+            except FileNotFoundError:
+                continue
+            try:
+                os.fsync(fd)
+            except OSError as err:
+                raise StoreError(f"job store {self.path}: cannot sync {path.name} to the disk: {err}") from err
+            finally:
+                os.close(fd)
+            return
 
     def get(self, job_id: int) -> Job:
         with self._read(f"reading job {job_id}") as conn:
@@ -216,11 +277,14 @@ class JobStore:
         with self._read("counting jobs") as conn:
             return int(conn.execute(f"SELECT COUNT(*) FROM jobs WHERE {where}", params).fetchone()[0])
 
-    def queued(self, robot: str) -> list[Job]:
+    def queued(self, robot: str, limit: int | None = None) -> list[Job]:
         """The robot's queued jobs in the order they run: by id, as accepted (a requeued job keeps its place)."""
+        sql = "SELECT * FROM jobs WHERE robot = ? AND state = ? ORDER BY id"
+        params: tuple[object, ...] = (robot, "queued")
+        if limit is not None:
+            sql, params = sql + " LIMIT ?", (*params, limit)
         with self._read(f"reading the queue of {robot}") as conn:
-            rows = conn.execute("SELECT * FROM jobs WHERE robot = ? AND state = ? ORDER BY id", (robot, "queued"))
-            return [_job(row) for row in rows]
+            return [_job(row) for row in conn.execute(sql, params)]
 
     def transition(self, job_id: int, state: JobState, at: float, reason: str = "") -> Job:
         """Moves a job to ``state`` if the state machine allows it (else JobStateError), recording the event."""
@@ -272,7 +336,8 @@ class JobStore:
         """Stores the plan (legs as one npz BLOB) and its JSON summary, replacing an earlier plan."""
         summary_json = json.dumps(summary, allow_nan=False)  # served as JSON, which has no NaN
         rule_names = [str(rule) for rule in SelectionRule]
-        codes = np.array([rule_names.index(str(rule)) for rule in plan.rules], dtype=np.uint8)
+        code_of = {name: code for code, name in enumerate(rule_names)}
+        codes = np.fromiter((code_of[rule] for rule in plan.rules), dtype=np.uint8, count=len(plan.rules))
         legs = io.BytesIO()
         np.savez(legs, sectors=plan.sectors, starts=plan.starts, ends=plan.ends, rules=codes)
         settings, warnings = json.dumps(dataclasses.asdict(plan.settings)), json.dumps(list(plan.warnings))

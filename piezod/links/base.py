@@ -184,8 +184,11 @@ class TrafficRecorder:
     """Every frame of a link, in a log file standard CAN tools read (by suffix: .asc, .blf, .log, .csv).
 
     Serial and in-memory links are recorded as the CAN frames their messages would be,
-    so one viewer, ``cantools decode`` or ``can.player`` serves every link.
+    so one viewer, ``cantools decode`` or ``can.player`` serves every link. Text formats are
+    flushed every ``flush_interval_s``, so that ``tail -f`` shows the traffic as it happens.
     """
+
+    flush_interval_s = 0.1
 
     def __init__(self, path: str | Path, channel: str) -> None:
         import can
@@ -197,6 +200,9 @@ class TrafficRecorder:
             self._writer = can.Logger(str(self.path))
         except (ValueError, OSError) as err:
             raise LinkError(f"cannot record traffic to {self.path}: {err}") from err
+        writer = self._writer
+        self._text_file = writer.file if isinstance(writer, can.io.generic.TextIOMessageWriter) else None
+        self._next_flush = 0.0
 
     def record(self, message: Message, node_id: int, *, received: bool) -> None:
         frame = self._can.Message(
@@ -208,6 +214,9 @@ class TrafficRecorder:
             channel=self.channel,
         )
         self._writer.on_message_received(frame)
+        if self._text_file is not None and frame.timestamp >= self._next_flush:
+            self._next_flush = frame.timestamp + self.flush_interval_s
+            self._text_file.flush()
 
     def close(self) -> None:
         self._writer.stop()
@@ -317,6 +326,24 @@ class Link(ABC):
                 task.add_done_callback(self._pending.discard)
                 continue
             await self._send_now(message, node_id, corrupt)
+
+    def send_urgent(self, message: Message, node_id: int) -> bool:
+        """Send now, in the caller's step of the event loop, if the transport takes the frame at once.
+
+        For an ESTOP: it leaves before anything else the loop has to do. False (nothing sent) when
+        it cannot go straight out (closed, a full buffer, faults or a wire model to go through):
+        then ``send`` it as usual.
+        """
+        if not self._open or self._failure is not None or self.wire is not None or self.faults.active:
+            return False
+        try:
+            self._transmit(self._frame(message, node_id))
+        except LinkError:  # busy, or worse: the ordinary path waits, or reports it
+            return False
+        self.stats.frames_sent += 1
+        if self._recorder is not None:
+            self._recorder.record(message, node_id, received=False)
+        return True
 
     async def _send_later(self, message: Message, node_id: int, corrupt: bool) -> None:
         await asyncio.sleep(self.faults.delay_s)

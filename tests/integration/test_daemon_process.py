@@ -116,8 +116,8 @@ def test_a_job_runs_across_processes_to_the_goal(tmp_path: Path) -> None:
         store = JobStore(tmp_path / "state" / "jobs.sqlite3")
         store.open()
         job = store.add(job_request, time.time())
-        daemon = piezod("daemon", "--config", str(write_config(tmp_path / "piezod.toml", pty)),
-                        "--state-dir", str(tmp_path / "state"))  # fmt: skip
+        daemon = piezod("serve", "--config", str(write_config(tmp_path / "piezod.toml", pty)),
+                        "--state-dir", str(tmp_path / "state"), "--port", "0")  # fmt: skip
         try:
             done = wait_for(store, job.id, lambda j: j.state.is_finished)
         finally:
@@ -141,7 +141,7 @@ def test_sigkill_mid_job_then_restart_interrupts_it_and_the_queue_carries_on(tmp
         store = JobStore(state / "jobs.sqlite3")
         store.open()
         first, second = store.add(long_job, time.time()), store.add(next_job, time.time())
-        daemon = piezod("daemon", "--config", str(config), "--state-dir", str(state))
+        daemon = piezod("serve", "--config", str(config), "--state-dir", str(state), "--port", "0")
         try:
             wait_for(store, first.id, lambda j: j.state is JobState.RUNNING and j.progress.segments_done >= 20)
         finally:
@@ -151,7 +151,7 @@ def test_sigkill_mid_job_then_restart_interrupts_it_and_the_queue_carries_on(tmp
         before_restart = executed(log)
         assert before_restart[-1]["completed"] == "0"  # the watchdog cut the segment in progress short
         assert store.get(first.id).state is JobState.RUNNING  # as the killed daemon left it
-        daemon = piezod("daemon", "--config", str(config), "--state-dir", str(state))
+        daemon = piezod("serve", "--config", str(config), "--state-dir", str(state), "--port", "0")
         try:
             interrupted = wait_for(store, first.id, lambda j: j.state is JobState.INTERRUPTED, 30.0)
             done = wait_for(store, second.id, lambda j: j.state.is_finished)

@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import itertools
 import math
+import multiprocessing
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
@@ -15,7 +16,7 @@ import pytest
 from firmware_protocol import BoardState
 from piezod.config import parse_config
 from piezod.daemon import Daemon
-from piezod.errors import ExpressionError, JobNotFoundError, JobStateError, ParameterError
+from piezod.errors import CurveError, ExpressionError, JobNotFoundError, JobStateError, ParameterError
 from piezod.jobs.model import Job, JobRequest, JobState, Progress
 from piezod.jobs.store import JobStore
 
@@ -169,9 +170,9 @@ async def test_a_plan_that_cannot_reach_the_goal_fails_with_the_reason(tmp_path:
         done = await until(d, job.id, finished)
         assert done.state is JobState.FAILED and "did not reach the goal" in done.reason
         assert done.plan_summary is not None and done.plan_summary["status"] == "loop"
-        bad = d.manager.submit(request(curve={**SINE, "expr": "sqrt(x)", "x_start": -1.0, "x_end": 1.0}))
-        failed = await until(d, bad.id, finished)
-        assert failed.state is JobState.FAILED and "planning failed" in failed.reason and "sqrt" in failed.reason
+        # a curve undefined inside its range is refused when submitted, not found out while planning
+        with pytest.raises(CurveError, match="sqrt"):
+            d.manager.submit(request(curve={**SINE, "expr": "sqrt(x)", "x_start": -1.0, "x_end": 1.0}))
 
 
 async def test_a_restart_interrupts_the_running_job_and_the_queue_carries_on(tmp_path: Path) -> None:
@@ -228,13 +229,27 @@ async def test_cancel_while_planning_stops_the_planner(tmp_path: Path) -> None:
     async with daemon(tmp_path) as d:
         job = d.manager.submit(request(curve=long_curve))
         await until(d, job.id, lambda j: j.state is JobState.PLANNING)
-        await asyncio.sleep(0.3)
+        while d.manager.live[job.id].planning_fraction == 0.0:  # the planner's process reports its progress
+            await asyncio.sleep(0.05)
+        assert len(multiprocessing.active_children()) >= 1
         loop = asyncio.get_running_loop()
         asked = loop.time()
         await d.manager.cancel(job.id)
         done = await until(d, job.id, finished, 5.0)
         assert done.state is JobState.CANCELLED and "while planning" in done.reason
         assert loop.time() - asked < 2.0
+        assert multiprocessing.active_children() == []  # the planner's process was killed, not left to finish
+
+
+async def test_stopping_the_daemon_while_planning_requeues_the_job(tmp_path: Path) -> None:
+    long_curve = {**SINE, "x_start": -3000.0, "x_end": 3000.0}
+    async with daemon(tmp_path) as d:
+        job = d.manager.submit(request(curve=long_curve))
+        await until(d, job.id, lambda j: j.state is JobState.PLANNING)
+    assert multiprocessing.active_children() == []
+    with JobStore(tmp_path / "jobs.sqlite3") as store:
+        again = store.get(job.id)
+    assert again.state is JobState.QUEUED and again.reason == "requeued: the daemon was stopped"
 
 
 async def test_estop_of_every_robot(tmp_path: Path) -> None:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import os
 import sqlite3
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -13,7 +16,7 @@ import pytest
 
 import piezod.jobs.store as store_module
 from piezod.errors import JobNotFoundError, JobStateError, StoreError
-from piezod.jobs.model import FunctionCurveSpec, JobEvent, JobRequest, JobState, PointsCurveSpec, Progress
+from piezod.jobs.model import FunctionCurveSpec, JobEvent, JobRequest, JobState, PolylineCurveSpec, Progress
 from piezod.jobs.store import SCHEMA_VERSION, JobStore
 from piezod.planning.curves import FunctionCurve
 from piezod.planning.plan import Plan, PlanStatus
@@ -57,9 +60,9 @@ def assert_same_plan(loaded: Plan | None, plan: Plan) -> None:
 
 
 def test_add_then_get_round_trips_the_job_and_records_acceptance(store: JobStore) -> None:
-    points = PointsCurveSpec(points=[(0.0, 0.0), (1.5, 0.25), (3.0, -1.0)])
+    points = PolylineCurveSpec(points=[[0.0, 0.0], [1.5, 0.25], [3.0, -1.0]])
     submitted = JobRequest(
-        robot="robot2", curve=points, epsilon_um=0.05, step_um=0.2, start=(0.1, -0.2), alpha_deg=30.0, sectors=6
+        robot="robot2", curve=points, epsilon_um=0.05, step_um=0.2, start=[0.1, -0.2], alpha_deg=30.0, sectors=6
     )
     job = store.add(submitted, at=1_700_000_000.25)
     assert (job.robot, job.state, job.reason) == ("robot2", S.QUEUED, "accepted")
@@ -256,10 +259,56 @@ def test_the_connection_is_set_up_for_durability(store: JobStore) -> None:
     conn = store._conn  # these settings belong to the connection, so only the store's own can show them
     assert conn is not None
     pragmas = {name: conn.execute(f"PRAGMA {name}").fetchone()[0] for name in ("journal_mode", "synchronous")}
-    assert pragmas == {"journal_mode": "wal", "synchronous": 2}  # 2: FULL, every commit synced
+    assert pragmas == {"journal_mode": "wal", "synchronous": 1}  # 1: NORMAL for progress and transitions
     assert conn.execute("PRAGMA foreign_keys").fetchone()[0] == 1
     assert conn.execute("PRAGMA busy_timeout").fetchone()[0] > 0
     assert conn.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+
+
+def fsynced_paths(monkeypatch: pytest.MonkeyPatch, delay_s: float = 0.0) -> list[str]:
+    """Record (and optionally slow down) every os.fsync, by the name of the file synced."""
+    synced: list[str] = []
+    real_fsync = os.fsync
+
+    def fsync(fd: int) -> None:
+        time.sleep(delay_s)
+        real_fsync(fd)
+        synced.append(os.readlink(f"/proc/self/fd/{fd}"))
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    return synced
+
+
+def test_an_accepted_job_is_synced_to_the_disk_before_add_returns(
+    store: JobStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    synced = fsynced_paths(monkeypatch)
+    store.add(request(), at=1.0)
+    assert synced == [str(store.path) + "-wal"]  # the log that holds the commit (NORMAL alone would not sync it)
+    store.transition(1, JobState.PLANNING, 2.0, "planning")
+    assert len(synced) == 1  # progress and transitions are not synced one by one
+
+
+def test_jobs_added_at_once_share_fsyncs_and_each_waits_for_one(
+    store: JobStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    synced = fsynced_paths(monkeypatch, delay_s=0.05)
+    with concurrent.futures.ThreadPoolExecutor(8) as pool:
+        jobs = list(pool.map(lambda i: store.add(request(name=f"j{i}"), at=float(i)), range(24)))
+    assert sorted(job.id for job in jobs) == list(range(1, 25))
+    assert 1 <= len(synced) < 24  # group commit: fewer fsyncs than jobs
+    assert store._synced == store._committed == 24  # and none returned before its commit was synced
+
+
+def test_a_job_that_cannot_be_synced_is_not_accepted(store: JobStore, monkeypatch: pytest.MonkeyPatch) -> None:
+    def fail(fd: int) -> None:
+        raise OSError(5, "Input/output error")
+
+    monkeypatch.setattr(os, "fsync", fail)
+    with pytest.raises(StoreError, match=r"cannot sync jobs\.sqlite3-wal to the disk.*Input/output error"):
+        store.add(request(), at=1.0)
+    monkeypatch.undo()
+    assert store.count_jobs() == 0  # taken back: a caller told "not accepted" never finds it run later
 
 
 def test_a_failing_transaction_leaves_nothing_behind(store: JobStore, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -1,0 +1,403 @@
+"""A small typed client of piezod's REST API over httpx, and a sans-I/O Server-Sent Events decoder.
+
+It imports httpx and the standard library only, never the planner or the daemon, so a command
+that talks to a running daemon (``piezod estop`` above all) does not wait for numpy. Every
+failure is a ``ClientError``: the server's ``detail`` text, or why the daemon could not be reached.
+"""
+
+from __future__ import annotations
+
+import codecs
+import contextlib
+import json
+import re
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from typing import Any, TypedDict, cast
+from urllib.parse import quote
+
+import httpx
+
+from piezod.errors import ClientError
+
+API_KEY_HEADER = "X-API-Key"
+
+
+# --- the API's documents (GET /openapi.json has them in full) -------------------------------------------
+
+
+class ProgressOut(TypedDict):
+    segments_total: int | None
+    segments_sent: int
+    segments_acked: int
+    segments_done: int
+    leg: int
+    position_um: list[float] | None
+    planning_fraction: float | None
+
+
+class TimingsOut(TypedDict):
+    created_at: float
+    updated_at: float
+    started_at: float | None
+    finished_at: float | None
+    estimated_duration_s: float | None
+    running_s: float | None
+
+
+class JobOut(TypedDict):
+    id: int
+    robot: str
+    state: str
+    reason: str
+    name: str | None
+    request: dict[str, Any]
+    progress: ProgressOut
+    timings: TimingsOut
+    plan: dict[str, Any] | None
+
+
+class JobListOut(TypedDict):
+    jobs: list[JobOut]
+    total: int
+    limit: int
+    offset: int
+
+
+class LinkStatsOut(TypedDict):
+    frames_sent: int
+    frames_received: int
+    crc_errors: int
+    decode_errors: int
+    reconnects: int
+    segments_sent: int
+    retransmissions: int
+    timeouts: int
+    nacks: int
+    rtt_ms: float | None
+
+
+class RobotOut(TypedDict):
+    name: str
+    node_id: int
+    link: str
+    connected: bool
+    problem: str
+    board_state: str | None
+    faults: int | None
+    queue_depth: int | None
+    boot_id: int | None
+    protocol: str | None
+    firmware: str | None
+    acked_seq: int | None
+    done_seq: int | None
+    position_um: list[float]
+    board_position_um: list[float] | None
+    busy: bool
+    estopped: bool
+    emulated: bool
+    current_job: int | None
+    link_stats: LinkStatsOut
+
+
+class RobotListOut(TypedDict):
+    robots: list[RobotOut]
+
+
+class EstopOut(TypedDict):
+    estopped: list[str]
+    not_connected: list[str]
+
+
+class HealthOut(TypedDict):
+    status: str
+    version: str
+    database: str
+    robots: dict[str, dict[str, Any]]
+
+
+class PlanOut(TypedDict):
+    status: str
+    reason: str
+    method: str
+    switching_points: int
+    epsilon_um: float
+    alpha_deg: float
+    sectors: int
+    length_um: float
+    segments: int | None
+    estimated_duration_s: float | None
+    expected_end_um: list[float] | None
+    short_leg_count: int
+    short_legs: list[dict[str, float]]
+    warnings: list[str]
+    legs: list[dict[str, Any]] | None
+
+
+# --- Server-Sent Events ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SseEvent:
+    """One dispatched event: its type (``message`` unless named), its data lines joined by newlines, the last id."""
+
+    event: str
+    data: str
+    id: str | None = None
+
+    def json(self) -> Any:
+        return json.loads(self.data)
+
+
+_LINE_END = re.compile(r"\r\n|\r|\n")
+
+
+class SseDecoder:
+    """text/event-stream as the WHATWG HTML standard parses it: bytes in, complete events out.
+
+    Chunks may split anything (a line, a CR LF pair, a UTF-8 character); an event is dispatched
+    only at its blank line, and an unfinished one at the end of the stream is dropped, as a
+    browser's EventSource does. Comment lines (``:``, the server's keep-alives) are counted.
+    """
+
+    def __init__(self) -> None:
+        self._decoder = codecs.getincrementaldecoder("utf-8")(errors="replace")
+        self._buffer = ""
+        self._at_start = True
+        self._skip_lf = False  # the last chunk ended in CR: a LF right after it belongs to the same line end
+        self._event_type = ""
+        self._data: list[str] = []
+        self.last_id: str | None = None
+        self.retry_ms: int | None = None
+        self.comments = 0
+
+    def feed(self, data: bytes) -> list[SseEvent]:
+        text = self._decoder.decode(data)
+        if not text:
+            return []
+        if self._at_start:
+            self._at_start = False
+            text = text.removeprefix("\ufeff")
+        if self._skip_lf:
+            self._skip_lf = False
+            text = text.removeprefix("\n")
+        text = self._buffer + text
+        lines = _LINE_END.split(text)
+        self._buffer = lines.pop()
+        self._skip_lf = text.endswith("\r")
+        events = []
+        for line in lines:
+            event = self._line(line)
+            if event is not None:
+                events.append(event)
+        return events
+
+    def _line(self, line: str) -> SseEvent | None:
+        if not line:
+            return self._dispatch()
+        if line.startswith(":"):
+            self.comments += 1
+            return None
+        name, colon, value = line.partition(":")
+        if colon and value.startswith(" "):
+            value = value[1:]
+        if name == "event":
+            self._event_type = value
+        elif name == "data":
+            self._data.append(value)
+        elif name == "id":
+            if "\0" not in value:
+                self.last_id = value
+        elif name == "retry" and value.isascii() and value.isdigit():
+            self.retry_ms = int(value)
+        return None  # other fields are ignored, as the standard says
+
+    def _dispatch(self) -> SseEvent | None:
+        data, event_type = self._data, self._event_type
+        self._data, self._event_type = [], ""
+        if not data:
+            return None
+        return SseEvent(event=event_type or "message", data="\n".join(data), id=self.last_id)
+
+
+# --- the client ----------------------------------------------------------------------------------------------
+
+
+class PiezodClient:
+    """The REST API, one method per endpoint, each returning the API's JSON document as it is.
+
+    Raises ``ClientError`` for every failure: ``status`` is the HTTP status of a refusal
+    (with the server's ``detail`` as the message and its ``field``), None when the daemon
+    could not be reached or the connection broke.
+    """
+
+    def __init__(self, url: str, api_key: str | None = None, timeout_s: float = 10) -> None:
+        self.url = url.rstrip("/")
+        self.timeout_s = timeout_s
+        try:
+            parsed = httpx.URL(self.url)
+        except httpx.InvalidURL as err:
+            raise ClientError(f"not a usable URL: {url!r} ({err})") from err
+        if parsed.scheme not in ("http", "https") or not parsed.host:
+            raise ClientError(f"not a usable URL: {url!r} (expected http://HOST:PORT)")
+        headers = {API_KEY_HEADER: api_key} if api_key else {}
+        # no proxies from the environment: a lab's HTTP_PROXY must not capture a daemon on the local network
+        self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout_s, trust_env=False)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> PiezodClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- endpoints ---
+
+    def health(self) -> HealthOut:
+        return cast(HealthOut, self._json("GET", "/healthz"))
+
+    def robots(self) -> RobotListOut:
+        return cast(RobotListOut, self._json("GET", "/v1/robots"))
+
+    def robot(self, name: str) -> RobotOut:
+        return cast(RobotOut, self._json("GET", f"/v1/robots/{quote(name, safe='')}"))
+
+    def plan(self, body: Mapping[str, Any], *, legs: bool = True) -> PlanOut:
+        return cast(PlanOut, self._json("POST", "/v1/plan", json=body, params={"legs": _flag(legs)}))
+
+    def submit(self, body: Mapping[str, Any]) -> JobOut:
+        return cast(JobOut, self._json("POST", "/v1/jobs", json=body))
+
+    def jobs(
+        self,
+        *,
+        robot: str | None = None,
+        states: Iterable[str] = (),
+        since: float | None = None,
+        until: float | None = None,
+        limit: int | None = None,
+        offset: int | None = None,
+    ) -> JobListOut:
+        given = {"robot": robot, "since": since, "until": until, "limit": limit, "offset": offset}
+        params: list[tuple[str, str | int | float]] = [(k, v) for k, v in given.items() if v is not None]
+        params.extend(("state", s) for s in states)
+        return cast(JobListOut, self._json("GET", "/v1/jobs", params=params))
+
+    def job(self, job_id: int) -> JobOut:
+        return cast(JobOut, self._json("GET", f"/v1/jobs/{int(job_id)}"))
+
+    def job_plan(self, job_id: int, *, legs: bool = True) -> PlanOut:
+        return cast(PlanOut, self._json("GET", f"/v1/jobs/{int(job_id)}/plan", params={"legs": _flag(legs)}))
+
+    def plot_png(self, job_id: int) -> bytes:
+        """The job's plot: curve, tube, planned legs and the path executed so far."""
+        return self._request("GET", f"/v1/jobs/{int(job_id)}/plot.png").content
+
+    def cancel(self, job_id: int) -> JobOut:
+        return cast(JobOut, self._json("POST", f"/v1/jobs/{int(job_id)}/cancel"))
+
+    def pause(self, job_id: int) -> JobOut:
+        return cast(JobOut, self._json("POST", f"/v1/jobs/{int(job_id)}/pause"))
+
+    def resume(self, job_id: int) -> JobOut:
+        return cast(JobOut, self._json("POST", f"/v1/jobs/{int(job_id)}/resume"))
+
+    def estop(self, robot: str | None = None) -> EstopOut:
+        params = {"robot": robot} if robot is not None else {}
+        return cast(EstopOut, self._json("POST", "/v1/estop", params=params))
+
+    def clear_fault(self, robot: str) -> RobotOut:
+        return cast(RobotOut, self._json("POST", f"/v1/robots/{quote(robot, safe='')}/clear-fault"))
+
+    @contextlib.contextmanager
+    def events(self, *, read_timeout_s: float = 30.0) -> Iterator[Iterator[SseEvent]]:
+        """GET /v1/events as a stream of events, while the ``with`` block lasts.
+
+        The server sends a keep-alive comment every 15 s, so a stream silent for
+        ``read_timeout_s`` is dead; that, and a stream the server breaks, is a ClientError.
+        """
+        timeout = httpx.Timeout(self.timeout_s, read=read_timeout_s)
+        try:
+            with self._http.stream(
+                "GET", "/v1/events", timeout=timeout, headers={"Accept": "text/event-stream"}
+            ) as response:
+                if response.is_error:
+                    response.read()
+                    raise self._refusal(response)
+                yield self._events(response)
+        except httpx.HTTPError as err:
+            raise self._unreachable(err, "/v1/events") from err
+
+    def _events(self, response: httpx.Response) -> Iterator[SseEvent]:
+        """Errors surface where the caller iterates, not only at the ``with``'s end, so they are translated here."""
+        decoder = SseDecoder()
+        try:
+            for chunk in response.iter_bytes():
+                yield from decoder.feed(chunk)
+        except httpx.HTTPError as err:
+            raise self._unreachable(err, "/v1/events") from err
+
+    # --- plumbing ---
+
+    def _json(self, method: str, path: str, **kwargs: Any) -> Any:
+        response = self._request(method, path, **kwargs)
+        try:
+            return response.json()
+        except ValueError as err:
+            raise ClientError(
+                f"{self.url}{path} answered with something that is not JSON: is it piezod?", status=response.status_code
+            ) from err
+
+    def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        try:
+            response = self._http.request(method, path, **kwargs)
+        except httpx.HTTPError as err:
+            raise self._unreachable(err, path) from err
+        if response.is_error:
+            raise self._refusal(response)
+        return response
+
+    def _refusal(self, response: httpx.Response) -> ClientError:
+        """The server's own sentence ({"detail", "field"}), or what came instead of it."""
+        status = response.status_code
+        try:
+            body = response.json()
+        except ValueError:
+            body = None
+        if isinstance(body, dict) and "detail" in body:
+            detail = body["detail"]
+            field = body.get("field")
+            text = detail if isinstance(detail, str) else json.dumps(detail)
+            return ClientError(text, status=status, field=field if isinstance(field, str) else None)
+        snippet = " ".join(response.text.split())[:200]
+        return ClientError(f"HTTP {status} {response.reason_phrase} from {response.url}: {snippet}", status=status)
+
+    def _unreachable(self, err: httpx.HTTPError, path: str) -> ClientError:
+        if isinstance(err, httpx.ConnectTimeout):
+            why = f"no answer within {self.timeout_s:g} s"
+        elif isinstance(err, httpx.ConnectError):
+            why = _os_reason(err)
+        elif isinstance(err, httpx.TimeoutException):
+            return ClientError(f"piezod at {self.url} did not answer {path} within the timeout")
+        elif isinstance(err, httpx.TransportError):
+            return ClientError(f"the connection to piezod at {self.url} broke ({path}): {_os_reason(err)}")
+        else:
+            return ClientError(f"request to piezod at {self.url}{path} failed: {err}")
+        return ClientError(f"cannot reach piezod at {self.url}: {why} (is `piezod serve` running?)")
+
+
+def _flag(value: bool) -> str:
+    return "true" if value else "false"
+
+
+def _os_reason(err: BaseException) -> str:
+    """'connection refused' rather than '[Errno 111] Connection refused', from the OSError underneath."""
+    seen: BaseException | None = err
+    while seen is not None:
+        if isinstance(seen, OSError) and seen.strerror:
+            return seen.strerror[0].lower() + seen.strerror[1:]
+        seen = seen.__cause__ or seen.__context__
+    text = re.sub(r"^\[Errno -?\d+\]\s*", "", str(err)) or type(err).__name__
+    return text[0].lower() + text[1:]

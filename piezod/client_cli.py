@@ -1,0 +1,746 @@
+"""``piezod submit|jobs|job|status|estop|cancel|pause|resume|clear-fault``: the REST API from a terminal.
+
+Human output by default, the API's JSON as it is with ``--json``. A followed job's progress goes
+to stderr, its result to stdout. ``piezod.client`` (and so httpx) is imported only when one of these
+commands runs, so that ``piezod plan`` does not pay for it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO, cast
+
+from piezod.cli import UsageError, _require, add_curve_arguments, read_points, start_from_arg
+from piezod.errors import ClientError
+
+if TYPE_CHECKING:
+    from piezod.client import HealthOut, JobOut, PiezodClient, ProgressOut, RobotOut, SseEvent
+
+DEFAULT_URL = "http://127.0.0.1:8780"
+#: the job states after which nothing more happens (piezod.jobs.model.FINISHED, without importing the daemon)
+FINISHED_STATES = frozenset({"completed", "cancelled", "estopped", "failed", "interrupted"})
+#: every job state, in the order a job goes through them
+JOB_STATES = ("queued", "planning", "ready", "running", "paused", "completed", "cancelled", "estopped", "failed",
+              "interrupted")  # fmt: skip
+POLL_INTERVAL_S = 0.5
+ESTOP_TIMEOUT_S = 5.0  # an ESTOP that does not arrive quickly has failed: say so rather than wait
+EXIT_DETACHED = 130  # interrupted by Ctrl-C (the job itself carries on)
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+# --- connection --------------------------------------------------------------------------------------------
+
+
+def connect(args: argparse.Namespace, *, timeout_s: float = 10.0) -> PiezodClient:
+    from piezod.client import PiezodClient
+
+    url = args.url or os.environ.get("PIEZOD_URL") or DEFAULT_URL
+    return PiezodClient(url, api_key=api_key_from(args.api_key, os.environ), timeout_s=timeout_s)
+
+
+def api_key_from(given: str | None, environ: Mapping[str, str]) -> str | None:
+    """--api-key, else $PIEZOD_API_KEY, else the contents of the file $PIEZOD_API_KEY_FILE (as the daemon reads it)."""
+    if given:
+        return given
+    if environ.get("PIEZOD_API_KEY"):
+        return environ["PIEZOD_API_KEY"]
+    path = environ.get("PIEZOD_API_KEY_FILE")
+    if not path:
+        return None
+    try:
+        key = Path(path).read_text(encoding="utf-8").strip()
+    except OSError as err:
+        raise UsageError(f"cannot read the API key from {path} ($PIEZOD_API_KEY_FILE): {err.strerror or err}") from err
+    if not key:
+        raise UsageError(f"the API key file {path} ($PIEZOD_API_KEY_FILE) is empty")
+    return key
+
+
+def _explained(handler: Handler) -> Handler:
+    """Adds what to do about a missing or wrong API key to the server's 401 sentence."""
+
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return handler(args)
+        except ClientError as err:
+            if err.status == 401:
+                raise ClientError(
+                    f"{err} (give --api-key, or set PIEZOD_API_KEY or PIEZOD_API_KEY_FILE)", status=401
+                ) from err
+            raise
+
+    return run
+
+
+def _print_json(document: object) -> None:
+    print(json.dumps(document, indent=1, ensure_ascii=False))
+
+
+# --- formatting ------------------------------------------------------------------------------------------------
+
+
+def _point(p: Sequence[float] | None, digits: int = 3) -> str:
+    return f"({p[0]:.{digits}f}, {p[1]:.{digits}f})" if p is not None else "-"
+
+
+def _seconds(s: float | None) -> str:
+    if s is None:
+        return "-"
+    if s < 60:
+        return f"{s:.2f} s" if s < 10 else f"{s:.1f} s"
+    minutes, rest = divmod(round(s), 60)
+    return f"{minutes // 60}:{minutes % 60:02d}:{rest:02d}" if minutes >= 60 else f"{minutes}:{rest:02d} min"
+
+
+def _local(t: float | None) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t)) if t is not None else "-"
+
+
+def _clip(text: str, width: int) -> str:
+    return text if len(text) <= width else text[: width - 1] + "…"
+
+
+def _done_total(progress: ProgressOut) -> str:
+    total = progress["segments_total"]
+    return f"{progress['segments_done']}/{total if total is not None else '?'}"
+
+
+def format_summary(job: JobOut) -> str:
+    """The final lines for a followed job: how it ended, how far it got, where the robot is, how long it took."""
+    p, t = job["progress"], job["timings"]
+    ran = f"ran {_seconds(t['running_s'])}" if t["started_at"] is not None else "never ran"
+    if t["estimated_duration_s"] is not None:
+        ran += f" (estimated {_seconds(t['estimated_duration_s'])})"
+    return (
+        f"job {job['id']} {job['state']}: {job['reason']}\n"
+        f"segments {_done_total(p)} executed ({p['segments_sent']} sent), "
+        f"final position {_point(p['position_um'])} µm, {ran}"
+    )
+
+
+def _state_line(job: JobOut) -> str:
+    return f"job {job['id']}: {job['state']}: {job['reason']}"
+
+
+class JobDisplay:
+    """The followed job on stderr: one line redrawn in place on a terminal, otherwise a line per state change."""
+
+    def __init__(self, stream: TextIO, *, is_tty: bool | None = None, interval_s: float = 0.1) -> None:
+        self.stream = stream
+        self.is_tty = stream.isatty() if is_tty is None else is_tty
+        self.interval_s = interval_s
+        self._state: str | None = None
+        self._drawn_at = -1e9
+        self._shown = False
+
+    def update(self, job: JobOut) -> None:
+        changed = job["state"] != self._state
+        self._state = job["state"]
+        if not self.is_tty:
+            if changed:
+                self._write(_state_line(job) + "\n")
+            return
+        now = time.monotonic()
+        if changed or now - self._drawn_at >= self.interval_s:
+            self._drawn_at = now
+            width = _columns(self.stream) - 1
+            self._write("\r" + _clip(progress_line(job), width) + "\x1b[K")
+            self._shown = True
+
+    def note(self, text: str) -> None:
+        """A line of its own; on a terminal, the progress line is drawn again below it at the next update."""
+        self.clear()
+        self._write(text + "\n")
+
+    def clear(self) -> None:
+        if self._shown:
+            self._write("\r\x1b[K")
+            self._shown = False
+            self._drawn_at = -1e9
+
+    def _write(self, text: str) -> None:
+        self.stream.write(text)
+        self.stream.flush()
+
+
+def _columns(stream: TextIO) -> int:
+    """The terminal's width where the line is drawn (shutil asks stdout's, which may be a file)."""
+    try:
+        return os.get_terminal_size(stream.fileno()).columns or 100
+    except (OSError, ValueError):
+        return 100
+
+
+def progress_line(job: JobOut, width: int = 20) -> str:
+    """'job 7 running [#####...] 1234/4583 26.9%  leg 1234  at (-12.300, 0.400) µm  ETA 4.9 s'."""
+    p, t, state = job["progress"], job["timings"], job["state"]
+    head = f"job {job['id']} {state}"
+    if state == "planning":
+        fraction = p["planning_fraction"]
+        return head + (f" {100 * fraction:5.1f}% of the curve" if fraction is not None else "")
+    if state == "queued":
+        return f"{head}: {job['reason']}"
+    total, done = p["segments_total"], p["segments_done"]
+    if not total:
+        return f"{head}: {job['reason']}"
+    fraction = min(done / total, 1.0)
+    filled = round(width * fraction)
+    line = (
+        f"{head} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {100 * fraction:5.1f}%"
+        f"  leg {p['leg']}  at {_point(p['position_um'])} µm"
+    )
+    eta = _eta_s(done, total, t["estimated_duration_s"], t["running_s"])
+    if eta is not None and state == "running":
+        line += f"  ETA {_seconds(eta)}"
+    return line
+
+
+def _eta_s(done: int, total: int, estimated_s: float | None, running_s: float | None) -> float | None:
+    """What is left of the plan's estimated duration, by segments executed (pauses do not spoil it), else by rate."""
+    if done >= total:
+        return 0.0
+    if estimated_s is not None:
+        return estimated_s * (total - done) / total
+    if running_s is not None and done > 0:
+        return running_s * (total - done) / done
+    return None
+
+
+# --- piezod submit ------------------------------------------------------------------------------------------
+
+
+def _add_submit_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "job_file", nargs="?", metavar="JOB.json", help="the job as the API's JSON body ('-' for stdin); or curve flags"
+    )
+    # the same curve flags as `piezod plan`, without its output and emulation flags
+    curve = parser.add_argument_group("curve (instead of JOB.json: one of --expr, --x-expr/--y-expr, --points; µm)")
+    add_curve_arguments(curve)
+    curve.add_argument(
+        "--unit",
+        choices=["um", "mm"],
+        default="um",
+        help="accepted for command lines copied from `piezod plan`; jobs are in µm, so mm is refused",
+    )
+    job = parser.add_argument_group("job (with JOB.json, these override its fields)")
+    job.add_argument("--robot", metavar="NAME", help="the robot (default: the daemon's only robot)")
+    job.add_argument("--epsilon", type=float, metavar="UM", help="tube half-width ε in µm (default 0.1)")
+    job.add_argument("--alpha", type=float, metavar="DEG", help="α of sector 1: only to check the robot's calibration")
+    job.add_argument("--sectors", type=int, metavar="M", help="sector count: only to check the robot's calibration")
+    job.add_argument("--start", metavar="lower|upper|curve|X,Y", help="where on the tube to start (default lower)")
+    job.add_argument("--step", type=float, metavar="UM", help="look-ahead s ≥ ε, µm (default ε)")
+    job.add_argument("--amplitude", type=float, metavar="V", help="excitation amplitude (default: the robot's)")
+    job.add_argument("--frequency", type=int, metavar="HZ", help="excitation frequency (default: the robot's)")
+    job.add_argument("--name", help="a label for people")
+    parser.add_argument("--detach", action="store_true", help="submit and return at once instead of following the job")
+
+
+_CURVE_FLAGS = ("expr", "x_start", "x_end", "x_expr", "y_expr", "t_start", "t_end", "points")
+
+
+def curve_body_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The API's curve object for the flags of `piezod plan` (the same checks as cli.curve_from_args)."""
+    if args.unit != "um":
+        raise UsageError(
+            "jobs are in µm (the API has no unit): give the curve in µm (mm × 1000), without --unit mm", field="unit"
+        )
+    given = [name for name in ("expr", "x_expr", "points") if getattr(args, name) is not None]
+    if args.y_expr is not None and "x_expr" not in given:
+        given.append("x_expr")
+    if len(given) != 1:
+        raise UsageError("give a job file, or exactly one curve: --expr, --x-expr with --y-expr, or --points")
+    if args.expr is not None:
+        _require(args, ("x_start", "x_end"), "--expr")
+        return {"kind": "function", "expr": args.expr, "x_start": args.x_start, "x_end": args.x_end}
+    if given == ["x_expr"]:
+        _require(args, ("x_expr", "y_expr", "t_start", "t_end"), "a parametric curve")
+        return {"kind": "parametric", "x": args.x_expr, "y": args.y_expr, "t_start": args.t_start, "t_end": args.t_end}
+    return {"kind": "polyline", "points": read_points(args.points)}
+
+
+def job_body_from_args(args: argparse.Namespace, stdin: TextIO) -> dict[str, Any]:
+    """The POST /v1/jobs body: JOB.json with the flags given on top, or built from the curve flags; no robot yet."""
+    if args.job_file is not None:
+        flags = [f"--{n.replace('_', '-')}" for n in _CURVE_FLAGS if getattr(args, n) is not None]
+        if flags:
+            raise UsageError(f"give a job file or curve flags, not both (got {args.job_file} and {', '.join(flags)})")
+        body = read_job_file(args.job_file, stdin)
+    else:
+        body = {"curve": curve_body_from_args(args), "epsilon_um": 0.1}
+    overrides = {
+        "robot": args.robot,
+        "epsilon_um": args.epsilon,
+        "alpha_deg": args.alpha,
+        "sectors": args.sectors,
+        "start": _start_json(args.start) if args.start is not None else None,
+        "step_um": args.step,
+        "amplitude_v": args.amplitude,
+        "frequency_hz": args.frequency,
+        "name": args.name,
+    }
+    body.update({k: v for k, v in overrides.items() if v is not None})
+    return body
+
+
+def _start_json(text: str) -> str | list[float]:
+    start = start_from_arg(text)
+    return start if isinstance(start, str) else [start[0], start[1]]
+
+
+def read_job_file(path: str, stdin: TextIO) -> dict[str, Any]:
+    where = "stdin" if path == "-" else path
+    try:
+        text = stdin.read() if path == "-" else Path(path).read_text(encoding="utf-8-sig")
+    except OSError as err:
+        raise UsageError(f"cannot read the job from {path}: {err.strerror or err}") from err
+    try:
+        body = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise UsageError(f"{where} is not JSON: {err.msg} (line {err.lineno}, column {err.colno})") from err
+    if not isinstance(body, dict):
+        raise UsageError(f'{where}: a job is a JSON object ({{"robot": ..., "curve": {{...}}, ...}})')
+    return body
+
+
+def default_robot(client: PiezodClient) -> str:
+    """The daemon's only robot; with several, the user must choose (we will not guess which one moves)."""
+    names = [r["name"] for r in client.robots()["robots"]]
+    if len(names) == 1:
+        return names[0]
+    if not names:
+        raise UsageError("the daemon has no robots")
+    raise UsageError(f"the daemon has {len(names)} robots: give --robot (one of {', '.join(sorted(names))})")
+
+
+@_explained
+def command_submit(args: argparse.Namespace) -> int:
+    body = job_body_from_args(args, sys.stdin)
+    with connect(args) as client, contextlib.ExitStack() as stream:
+        if "robot" not in body:
+            body["robot"] = default_robot(client)
+        if args.detach:
+            job = client.submit(body)
+            if args.json:
+                _print_json(job)
+            else:
+                print(
+                    f"job {job['id']} submitted to {job['robot']} ({job['state']}); `piezod job {job['id']}` shows it"
+                )
+            return 0
+        display = JobDisplay(sys.stderr)
+        events = subscribe(client, stream, display)  # before submitting: no event of the job can be missed
+        job = client.submit(body)
+        try:
+            final = follow(client, job, events, display)
+        except KeyboardInterrupt:
+            display.clear()
+            stream.close()  # no events pile up while the user decides
+            return interrupted(client, job["id"], sys.stdin, sys.stderr)
+        finally:
+            display.clear()
+    if args.json:
+        _print_json(final)
+    else:
+        print(format_summary(final))
+    return 0 if final["state"] == "completed" else 1
+
+
+def subscribe(client: PiezodClient, stack: contextlib.ExitStack, display: JobDisplay) -> Iterator[SseEvent] | None:
+    """The event stream, once subscribed (its first event, the robots' state, proves it).
+
+    None if the daemon refuses the stream (it can still be polled); a daemon that cannot be
+    reached is an error here, before anything was submitted.
+    """
+    try:
+        events = stack.enter_context(client.events())
+        next(events)
+    except (ClientError, StopIteration) as err:
+        if isinstance(err, ClientError) and (err.status is None or err.status in (401, 403)):
+            raise
+        why = str(err) if isinstance(err, ClientError) else "the event stream ended at once"
+        display.note(f"piezod: {why}; polling every {POLL_INTERVAL_S:g} s instead")
+        return None
+    return events
+
+
+def follow(client: PiezodClient, job: JobOut, events: Iterator[SseEvent] | None, display: JobDisplay) -> JobOut:
+    """Watch a job on an event stream subscribed before ``job`` was fetched, until it finishes.
+
+    Each state change is shown as the event tells it, with the job fetched again for fresh
+    timings and plan; if events were dropped, or the stream fails, the job is fetched (polled
+    every 0.5 s once the stream is gone), so its end is never missed.
+    """
+    display.update(job)
+    job_id = job["id"]
+    if job["state"] in FINISHED_STATES:
+        return job
+    if events is not None:
+        try:
+            for event in events:
+                try:
+                    data = event.json()
+                except ValueError:
+                    continue
+                if not isinstance(data, dict):
+                    continue
+                if data.get("dropped_before"):
+                    job = client.job(job_id)
+                    display.update(job)
+                    if job["state"] in FINISHED_STATES:
+                        return job
+                if data.get("job") != job_id:
+                    continue
+                if event.event == "job":
+                    fetched = client.job(job_id)
+                    if data.get("state") in FINISHED_STATES:  # stored before it was told, so the GET has it
+                        return (
+                            fetched if fetched["state"] in FINISHED_STATES else _until_finished(client, job_id, display)
+                        )
+                    job = cast("JobOut", {**fetched, "state": data.get("state"), "reason": data.get("reason", "")})
+                    display.update(job)
+                elif event.event == "progress":
+                    job = _with_progress(job, data)
+                    display.update(job)
+            why = "the event stream ended"
+        except ClientError as err:
+            why = str(err)
+        display.note(f"piezod: {why}; polling job {job_id} every {POLL_INTERVAL_S:g} s")
+    return _until_finished(client, job_id, display)
+
+
+def _until_finished(client: PiezodClient, job_id: int, display: JobDisplay) -> JobOut:
+    while True:
+        job = client.job(job_id)
+        display.update(job)
+        if job["state"] in FINISHED_STATES:
+            return job
+        time.sleep(POLL_INTERVAL_S)
+
+
+def _with_progress(job: JobOut, event: dict[str, Any]) -> JobOut:
+    progress = dict(job["progress"])
+    progress.update({k: event[k] for k in progress.keys() & event.keys()})
+    return cast("JobOut", {**job, "progress": progress})
+
+
+def interrupted(client: PiezodClient, job_id: int, stdin: TextIO, stderr: TextIO) -> int:
+    """Ctrl-C while following: on a terminal, ask whether to cancel; without one, never cancel, only detach."""
+    if not (stdin.isatty() and stderr.isatty()):
+        stderr.write(
+            f"piezod: stopped following job {job_id}; it was not cancelled and keeps running. "
+            f"`piezod job {job_id}` shows it, `piezod cancel {job_id}` cancels it\n"
+        )
+        return EXIT_DETACHED
+    stderr.write(f"\ncancel job {job_id}? [y/N] ")
+    stderr.flush()
+    try:
+        answer = stdin.readline()
+    except KeyboardInterrupt:
+        answer = ""
+    if answer.strip().lower() not in ("y", "yes"):
+        stderr.write(f"job {job_id} keeps running; `piezod job {job_id}` to look again\n")
+        return EXIT_DETACHED
+    try:
+        job = client.cancel(job_id)
+    except ClientError as err:
+        if err.status != 409:
+            raise
+        job = client.job(job_id)  # it finished meanwhile
+    if job["state"] not in FINISHED_STATES:  # a running job ends once its board confirms the STOP
+        job = _until_finished(client, job_id, JobDisplay(stderr))
+    print(format_summary(job))
+    return 0 if job["state"] == "completed" else 1
+
+
+# --- piezod jobs, piezod job ---------------------------------------------------------------------------------
+
+
+def format_jobs(jobs: Iterable[JobOut], total: int) -> str:
+    rows = [
+        (
+            str(j["id"]),
+            j["robot"],
+            j["state"],
+            _done_total(j["progress"]),
+            _local(j["timings"]["created_at"]),
+            _clip(j["reason"], 60),
+        )
+        for j in jobs
+    ]
+    if not rows:
+        return "no jobs" if total == 0 else f"no jobs on this page ({total} in all)"
+    header = ("id", "robot", "state", "done", "created", "reason")
+    widths = [max(len(r[i]) for r in (header, *rows)) for i in range(len(header))]
+    right = {0, 3}
+    lines = [
+        "  ".join(
+            cell.rjust(w) if i in right else cell.ljust(w) for i, (cell, w) in enumerate(zip(r, widths, strict=True))
+        ).rstrip()
+        for r in (header, *rows)
+    ]
+    if total > len(rows):
+        lines.append(f"({len(rows)} of {total} jobs; --limit to see more)")
+    return "\n".join(lines)
+
+
+@_explained
+def command_jobs(args: argparse.Namespace) -> int:
+    with connect(args) as client:
+        listing = client.jobs(robot=args.robot, states=args.state or (), limit=args.limit)
+    if args.json:
+        _print_json(listing)
+    else:
+        print(format_jobs(listing["jobs"], listing["total"]))
+    return 0
+
+
+def describe_curve(curve: dict[str, Any]) -> str:
+    kind = curve.get("kind")
+    if kind == "function":
+        return f"y = {curve['expr']}, x from {curve['x_start']:g} to {curve['x_end']:g}"
+    if kind == "parametric":
+        return f"x = {curve['x']}, y = {curve['y']}, t from {curve['t_start']:g} to {curve['t_end']:g}"
+    points = curve.get("points") or []
+    return f"{len(points)} waypoints, from {_point(points[0])} to {_point(points[-1])}" if points else "waypoints"
+
+
+def format_job(job: JobOut) -> str:
+    p, t, r = job["progress"], job["timings"], job["request"]
+    name = f" ({job['name']})" if job["name"] else ""
+    settings = [f"ε {r.get('epsilon_um', 0.1):g} µm", f"start {r.get('start', 'lower')}"]
+    settings += [f"{label} {r[key]:g}" for key, label in _SETTINGS if r.get(key) is not None]
+    lines = [
+        f"job {job['id']}{name} on {job['robot']}: {job['state']}",
+        f"reason:    {job['reason']}",
+        f"curve:     {describe_curve(r.get('curve', {}))} µm",
+        f"settings:  {', '.join(settings)}",
+        f"progress:  {_done_total(p)} segments executed ({p['segments_sent']} sent, {p['segments_acked']} acknowledged)"
+        f", leg {p['leg']}, at {_point(p['position_um'])} µm",
+        f"created:   {_local(t['created_at'])}, started {_local(t['started_at'])}, finished {_local(t['finished_at'])}",
+        f"duration:  {_seconds(t['running_s'])} running (estimated {_seconds(t['estimated_duration_s'])})",
+    ]
+    plan = job["plan"]
+    if plan:
+        lines.append(
+            f"plan:      {plan.get('status')}: {plan.get('reason')}; n = {plan.get('switching_points')} legs, "
+            f"{plan.get('length_um', 0):.6g} µm, {plan.get('segments')} segments, "
+            f"from {_point(plan.get('start_um'))} to {_point(plan.get('expected_end_um'))} µm"
+        )
+        if plan.get("short_leg_count"):
+            lines.append(f"warning:   {plan['short_leg_count']} legs are shorter than the shortest segment")
+    else:
+        lines.append("plan:      not planned yet")
+    return "\n".join(lines)
+
+
+_SETTINGS = (
+    ("step_um", "s"),
+    ("alpha_deg", "α"),
+    ("sectors", "m"),
+    ("amplitude_v", "amplitude V"),
+    ("frequency_hz", "frequency Hz"),
+)
+
+
+@_explained
+def command_job(args: argparse.Namespace) -> int:
+    with connect(args) as client:
+        job = client.job(args.id)
+        png = client.plot_png(args.id) if args.plot else None
+    if png is not None:
+        try:
+            Path(args.plot).write_bytes(png)
+        except OSError as err:
+            raise UsageError(f"cannot write the plot to {args.plot}: {err.strerror or err}") from err
+    if args.json:
+        _print_json(job)
+    else:
+        print(format_job(job))
+        if png is not None:
+            print(f"plot written to {args.plot}")
+    return 0
+
+
+# --- piezod status -----------------------------------------------------------------------------------------
+
+
+def format_status(url: str, health: HealthOut, robots: Sequence[RobotOut]) -> str:
+    status = health["status"]
+    lines = [f"piezod {health['version']} at {url}: {status if status == 'ok' else status.upper()}"]
+    if health["database"] != "ok":
+        lines.append(f"database: {health['database']}")
+    header = ("robot", "link", "connected", "board", "estopped", "queue", "position µm", "job", "tx/rx", "retx", "rtt")
+    rows = []
+    for r in robots:
+        s = r["link_stats"]
+        rows.append(
+            (
+                r["name"],
+                r["link"],
+                "yes" if r["connected"] else "NO",
+                r["board_state"] or "-",
+                "YES" if r["estopped"] else "no",
+                "-" if r["queue_depth"] is None else str(r["queue_depth"]),
+                _point(r["position_um"]),
+                "-" if r["current_job"] is None else str(r["current_job"]),
+                f"{s['frames_sent']}/{s['frames_received']}",
+                str(s["retransmissions"]),
+                "-" if s["rtt_ms"] is None else f"{s['rtt_ms']:.1f} ms",
+            )
+        )
+    widths = [max(len(row[i]) for row in (header, *rows)) for i in range(len(header))]
+    lines.extend("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip() for row in (header, *rows))
+    for r in robots:
+        s = r["link_stats"]
+        errors = {"timeouts": s["timeouts"], "NACKs": s["nacks"], "CRC errors": s["crc_errors"]}
+        errors |= {"decode errors": s["decode_errors"], "reconnects": s["reconnects"]}
+        counted = ", ".join(f"{n} {name}" for name, n in errors.items() if n)
+        if r["problem"] or counted:
+            lines.append(f"{r['name']}: {'; '.join(x for x in (r['problem'], counted) if x)}")
+        if r["estopped"]:
+            lines.append(f"{r['name']}: estopped; `piezod clear-fault {r['name']}` releases it")
+    if not robots:
+        lines.append("no robots")
+    return "\n".join(lines)
+
+
+@_explained
+def command_status(args: argparse.Namespace) -> int:
+    with connect(args) as client:
+        health = client.health()
+        robots = client.robots()["robots"]
+        url = client.url
+    if args.json:
+        _print_json({"health": health, "robots": robots})
+    else:
+        print(format_status(url, health, robots))
+    return 0 if health["status"] == "ok" else 1
+
+
+# --- piezod estop, cancel, pause, resume, clear-fault ---------------------------------------------------------
+
+
+def command_estop(args: argparse.Namespace) -> int:
+    try:
+        with connect(args, timeout_s=ESTOP_TIMEOUT_S) as client:
+            stopped = client.estop(args.robot)
+    except ClientError as err:
+        hint = " (give --api-key, or set PIEZOD_API_KEY or PIEZOD_API_KEY_FILE)" if err.status == 401 else ""
+        raise ClientError(
+            f"ESTOP FAILED (not confirmed by the daemon: robots may still be moving): {err}{hint}", status=err.status
+        ) from err
+    names = stopped["estopped"]
+    if args.json:
+        _print_json(stopped)
+    elif not names:
+        print("ESTOP sent; the daemon has no robots")
+    elif len(names) == 1:
+        print(f"ESTOP sent to {names[0]}: latched until `piezod clear-fault {names[0]}`")
+    else:
+        print(f"ESTOP sent to {', '.join(names)}: each latched until `piezod clear-fault NAME`")
+    for name in stopped["not_connected"]:  # latched by the daemon, but it cannot know that the board heard it
+        print(f"piezod: WARNING: {name} is not connected: its board may not have received the ESTOP", file=sys.stderr)
+    return 0
+
+
+def _job_action(action: str) -> Handler:
+    @_explained
+    def run(args: argparse.Namespace) -> int:
+        with connect(args) as client:
+            job: JobOut = getattr(client, action)(args.id)
+        if args.json:
+            _print_json(job)
+        else:
+            print(_state_line(job))
+        return 0
+
+    return run
+
+
+@_explained
+def command_clear_fault(args: argparse.Namespace) -> int:
+    with connect(args) as client:
+        robot = client.clear_fault(args.robot)
+    if args.json:
+        _print_json(robot)
+    else:
+        print(
+            f"{robot['name']}: board {robot['board_state'] or '-'}, "
+            f"{'still ESTOPPED' if robot['estopped'] else 'not estopped'}, faults {robot['faults']}"
+            + (f"; {robot['problem']}" if robot["problem"] else "")
+        )
+    return 0
+
+
+# --- registration --------------------------------------------------------------------------------------------
+
+
+def add_client_commands(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """The client's subcommands, each with --url, --api-key and --json."""
+    common = argparse.ArgumentParser(add_help=False)
+    connection = common.add_argument_group("daemon")
+    connection.add_argument("--url", help=f"the daemon's API (default $PIEZOD_URL, else {DEFAULT_URL})")
+    connection.add_argument(
+        "--api-key", metavar="KEY", help="the API key (default $PIEZOD_API_KEY, else the file $PIEZOD_API_KEY_FILE)"
+    )
+    connection.add_argument("--json", action="store_true", help="print the API's JSON as it is")
+
+    def add(
+        name: str, handler: Handler, summary: str, description: str, epilog: str | None = None
+    ) -> argparse.ArgumentParser:
+        parser = commands.add_parser(name, parents=[common], help=summary, description=description, epilog=epilog)
+        parser.set_defaults(handler=handler)
+        return parser
+
+    submit = add(
+        "submit",
+        command_submit,
+        "submit a job to the daemon and follow it",
+        "Submit a job (JOB.json, the API's body, or the curve flags of `piezod plan`; lengths in µm) and follow it "
+        "live until it ends: exit 0 if it completed, 1 otherwise. Ctrl-C asks whether to cancel it (without a "
+        "terminal it only stops following).",
+        "example: piezod submit --expr 'sin(x)' --x-start -3.14159 --x-end 3.14159 --epsilon 0.1",
+    )
+    _add_submit_arguments(submit)
+    jobs = add("jobs", command_jobs, "list jobs, newest first", "List the daemon's jobs, newest first.")
+    jobs.add_argument("--robot", metavar="NAME", help="only this robot's")
+    jobs.add_argument("--state", action="append", choices=JOB_STATES, help="only jobs in this state (repeatable)")
+    jobs.add_argument("--limit", type=int, metavar="N", help="at most N jobs (default 100)")
+    job = add("job", command_job, "show one job", "Show a job: state, reason, progress, timings and its plan.")
+    job.add_argument("id", type=int, metavar="ID")
+    job.add_argument("--plot", metavar="FILE.png", help="also save its plot: curve, tube, legs and the path executed")
+    add(
+        "status",
+        command_status,
+        "show the daemon and its robots",
+        "Show the daemon's health and each robot's link, board, queue and position: exit 1 if it is degraded.",
+    )
+    estop = add(
+        "estop",
+        command_estop,
+        "EMERGENCY STOP every robot (or one)",
+        "Emergency stop: every robot, or --robot NAME. Robots stay latched until `piezod clear-fault NAME`.",
+    )
+    estop.add_argument("--robot", metavar="NAME", help="only this robot")
+    for action, summary, description in (
+        ("cancel", "cancel a job", "Cancel a job: a running one stops gracefully where it is."),
+        ("pause", "pause a running job", "Pause (HOLD) a running job where it is; `piezod resume ID` carries on."),
+        ("resume", "resume a paused job", "Resume a paused job."),
+    ):
+        parser = add(action, _job_action(action), summary, description)
+        parser.add_argument("id", type=int, metavar="ID")
+    clear = add(
+        "clear-fault",
+        command_clear_fault,
+        "release a robot's latched ESTOP or fault",
+        "Release a robot's latched ESTOP or fault; its queue then carries on.",
+    )
+    clear.add_argument("robot", metavar="ROBOT")

@@ -1,0 +1,134 @@
+"""A job's curve checks and its plan: pure functions of the request and the calibration.
+
+They run in worker processes (``piezod.offload``) as well as in the daemon, so they take and
+return plain, picklable data and touch nothing else.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from piezod.errors import CurveError, ExpressionError, ParameterError
+from piezod.jobs.model import JobRequest, ParametricCurveSpec
+from piezod.planning.curves import Curve, CurveSamples, sample_curve
+from piezod.planning.expressions import parse
+from piezod.planning.plan import Plan, PlanStatus
+from piezod.planning.switching_leg import plan_switching_legs
+from piezod.segments import Calibration, ShortLeg, check_plan_fits, plan_segments, summarise
+
+_SHORT_LEGS_LISTED = 100  # the first ones, with their count: enough to see where, small enough to store
+
+
+def check_curve(request: JobRequest, max_plan_legs: int) -> Curve:
+    """The request's curve, sampled over its whole range: what can be known about it before planning.
+
+    Raises:
+        ExpressionError, CurveError: the curve cannot be parsed, is undefined or is not smooth
+            somewhere in its range (``field`` names the part of the body).
+        ParameterError: the curve is far too long for ε, or the start point is outside the tube.
+    """
+    try:
+        curve = request.build_curve()
+        samples = sample_curve(curve, request.epsilon_um)  # domain errors, jumps, cusps: the submitter's, now
+    except ExpressionError as err:
+        err.field = err.field or _expression_field(request)
+        raise
+    except CurveError as err:
+        err.field = f"curve.{err.field}" if err.field else "curve"
+        raise
+    # Legs of this method average 2-3 ε along the curve: a quarter of length / ε legs is a floor.
+    estimate = samples.length / (4 * request.epsilon_um)
+    if estimate > max_plan_legs:
+        raise ParameterError(
+            f"the curve is {samples.length:.6g} µm long: at ε = {request.epsilon_um:g} µm its plan would need "
+            f"about {estimate:.3g} legs or more, over the limit of {max_plan_legs} (max_plan_legs); "
+            "use a larger ε or plan it in pieces",
+            field="epsilon_um",
+        )
+    if not isinstance(request.start, str):
+        gap = float(np.min(np.hypot(samples.x - request.start[0], samples.y - request.start[1])))
+        if gap > request.epsilon_um * 1.01 + _max_spacing(samples):
+            raise ParameterError(
+                f"the start point ({request.start[0]:g}, {request.start[1]:g}) is outside the tube: it is about "
+                f"{gap:.6g} µm from the curve, more than ε = {request.epsilon_um:g}",
+                field="start",
+            )
+    return curve
+
+
+def plan_job(
+    request: JobRequest,
+    calibration: Calibration,
+    max_plan_legs: int,
+    *,
+    check: bool = False,
+    on_progress: Callable[[float], None] | None = None,
+) -> tuple[Plan, dict[str, Any]]:
+    """The plan of a request for a robot of this calibration, and its summary (segments, duration, end).
+
+    With ``check``, the curve is checked first (see ``check_curve``). The planner stops one leg past
+    ``max_plan_legs``, so that a plan over the limit costs no more than the limit.
+
+    Raises:
+        InputError: see ``check_curve``; BoardLimitError: a leg the board cannot take.
+    """
+    curve = check_curve(request, max_plan_legs) if check else request.build_curve()
+    plan = plan_switching_legs(
+        curve,
+        epsilon=request.epsilon_um,
+        alpha_deg=calibration.alpha_deg,
+        sectors=calibration.sectors,
+        start=request.start_spec(),
+        step=request.step_um,
+        max_legs=max_plan_legs + 1,
+        on_progress=on_progress,
+    )
+    check_plan_fits(plan, calibration)
+    return plan, summarise_plan(plan, calibration)
+
+
+def summarise_plan(plan: Plan, calibration: Calibration) -> dict[str, Any]:
+    """What the store and the API say about a plan: status, legs, length, and its segments if it reached the goal."""
+    summary: dict[str, Any] = {
+        "status": str(plan.status),
+        "reason": plan.reason,
+        "switching_points": plan.switching_points,
+        "length_um": plan.total_length,
+        "start_um": list(plan.start_point) if plan.start_point else None,
+        "end_um": list(plan.end_point) if plan.end_point else None,
+        "amplitude_v": calibration.amplitude_v,
+        "frequency_hz": calibration.frequency_hz,
+    }
+    if plan.status is PlanStatus.REACHED and plan.start_point is not None:
+        short: list[ShortLeg] = []  # filled as the segments are made
+        segments = summarise(plan_segments(plan, calibration, short), calibration, plan.start_point)
+        summary.update(
+            segments=segments.count,
+            duration_s=segments.duration_s,
+            expected_end_um=list(segments.end_um),
+            short_leg_count=len(short),
+            short_legs=[
+                {"leg": leg.leg, "length_um": leg.length_um, "duration_us": leg.duration_us}
+                for leg in short[:_SHORT_LEGS_LISTED]
+            ],
+        )
+    return summary
+
+
+def _max_spacing(samples: CurveSamples) -> float:
+    return float(np.max(np.hypot(np.diff(samples.x), np.diff(samples.y)))) if len(samples.x) > 1 else 0.0
+
+
+def _expression_field(request: JobRequest) -> str:
+    """Which of the request's expressions an ExpressionError is about."""
+    curve = request.curve
+    if isinstance(curve, ParametricCurveSpec):
+        try:
+            parse(curve.x, "t")
+        except ExpressionError:
+            return "curve.x"
+        return "curve.y"
+    return "curve.expr"

@@ -1,0 +1,122 @@
+"""CPU-bound work (planning, plot rendering) in child processes, off the daemon's event loop.
+
+The planner is pure Python over numpy. In a thread of the daemon it holds the GIL in 5 ms
+slices, and the event loop, which streams segments, answers HTTP and keeps the boards'
+heartbeats, waits for each slice: with a 200-leg job planned after another in a thread, GET
+p99 went to 120 ms and a 1 Mbit/s stream fell from 6,900 to 2,400 segments/s
+(``bench/api_bench.py``). So each task runs in a child forked from a forkserver that has the
+task's modules imported already (a fork, not an interpreter start), and a cancelled task's
+child is killed at once: no cooperation from the planner needed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import multiprocessing
+import signal
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from typing import Any, TypeVar
+
+from piezod.errors import OffloadError
+
+T = TypeVar("T")
+
+ProgressSink = Callable[[float], None]
+
+_preloaded: set[str] = set()  # one forkserver for every pool: it imports what any pool asked for
+
+
+class ChildPool:
+    """Runs functions in child processes, at most ``processes`` at a time; awaitable and cancellable."""
+
+    def __init__(self, processes: int, preload: Sequence[str] = ()) -> None:
+        if processes < 1:
+            raise ValueError("a pool needs at least one process")
+        self._context = multiprocessing.get_context("forkserver")
+        _preloaded.update(preload)  # modules asked for after the server started are imported by each child
+        self._context.set_forkserver_preload(sorted(_preloaded))
+        self._limit = asyncio.Semaphore(processes)
+        self.processes = processes
+
+    async def warm_up(self) -> None:
+        """Start the forkserver now (it imports the preloaded modules, about a second), not at the first task."""
+        await self.run(_nothing)
+
+    async def run(
+        self, function: Callable[..., T], *args: Any, on_progress: ProgressSink | None = None, **kwargs: Any
+    ) -> T:
+        """``function(*args, **kwargs)`` in a child (with ``on_progress=`` a sink that reaches ``on_progress`` here).
+
+        The function and its arguments must pickle (module-level function, plain data). What it raises
+        is raised here; an exception raised by ``on_progress`` ends the task, as does cancelling the
+        awaiting task: the child is killed either way.
+
+        Raises:
+            OffloadError: the child died (killed from outside, out of memory) or its result did not pickle.
+        """
+        async with self._limit:
+            receiver, sender = self._context.Pipe(duplex=False)
+            child = self._context.Process(
+                target=_child_main, args=(sender, function, args, kwargs, on_progress is not None), daemon=True
+            )
+            try:
+                await asyncio.to_thread(child.start)  # a round trip to the forkserver, which may be starting
+            finally:
+                sender.close()
+            try:
+                while True:
+                    try:
+                        kind, value = await asyncio.to_thread(receiver.recv)
+                    except EOFError:
+                        await asyncio.to_thread(child.join)
+                        raise OffloadError(
+                            f"the worker process of {function.__name__} died (exit code {child.exitcode})"
+                        ) from None
+                    if kind == "progress":
+                        if on_progress is not None:
+                            on_progress(value)
+                    elif kind == "result":
+                        result: T = value
+                        return result
+                    else:
+                        raise value
+            finally:
+                if child.is_alive():
+                    child.kill()
+                await asyncio.to_thread(child.join)  # the reading thread then sees EOF and ends
+                receiver.close()
+
+
+def _child_main(
+    sender: Connection, function: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any], progress: bool
+) -> None:
+    # Ctrl-C in a terminal reaches the whole process group: the parent decides, and kills this child.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def report(fraction: float) -> None:
+        sender.send(("progress", fraction))
+
+    try:
+        if progress:
+            kwargs = {**kwargs, "on_progress": report}
+        result = function(*args, **kwargs)
+    except Exception as err:
+        _send(sender, ("error", err))
+    else:
+        _send(sender, ("result", result))
+    finally:
+        with contextlib.suppress(OSError):
+            sender.close()
+
+
+def _send(sender: Connection, message: tuple[str, Any]) -> None:
+    try:
+        sender.send(message)
+    except Exception as err:  # what does not pickle: say so instead of dying silently
+        sender.send(("error", OffloadError(f"the worker's {message[0]} could not be sent back: {err!r}")))
+
+
+def _nothing() -> None:
+    return None

@@ -1,0 +1,161 @@
+"""``piezod serve``: the daemon with its REST API, as systemd runs it.
+
+Order matters. The daemon starts first (store, links, robots); uvicorn then binds the port;
+only once it is bound does systemd hear READY=1 (uvicorn runs lifespan startup before it
+binds, so readiness is signalled after ``server.started``). WATCHDOG=1 comes from a task on
+the event loop, so a hung loop stops it and systemd restarts the service. On SIGTERM or
+SIGINT, uvicorn stops accepting requests, systemd hears STOPPING=1, running jobs are
+stopped on their boards (STOP, never a robot left moving) and recorded, and the process exits.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import gc
+import ipaddress
+import logging
+import signal
+import socket
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import uvicorn
+
+from piezod.api import create_app
+from piezod.config import PiezodConfig
+from piezod.daemon import Daemon
+from piezod.errors import ConfigError
+from piezod.stalls import StallReporter
+from piezod.systemd import SystemdNotifier, watchdog_interval_s
+
+log = logging.getLogger(__name__)
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+async def serve(
+    config: PiezodConfig,
+    *,
+    host: str | None = None,
+    port: int | None = None,
+    state_dir: Path | None = None,
+    api_key: str | None = None,
+) -> None:
+    """Run until SIGTERM/SIGINT.
+
+    Raises:
+        ConfigError: listening beyond loopback without an API key, and other unusable settings.
+        StoreError: the job database cannot be opened.
+    """
+    host = host or config.daemon.listen_host
+    port = config.daemon.listen_port if port is None else port
+    api_key = api_key or config.api_key()
+    if api_key is None and not is_loopback(host):
+        raise ConfigError(
+            f"listening on {host} needs an API key: set api_key_file in [daemon] (or PIEZOD_API_KEY_FILE), "
+            "or listen on 127.0.0.1"
+        )
+    notifier = SystemdNotifier.from_environment()
+    daemon = Daemon(config, state_dir=state_dir)
+    await daemon.start()
+    try:
+        app = create_app(daemon, api_key=api_key, max_body_bytes=config.daemon.max_body_bytes)
+        # open event streams never end by themselves: after 3 s uvicorn closes them
+        server = _Server(
+            uvicorn.Config(
+                app,
+                host=host,
+                port=port,
+                log_config=None,
+                lifespan="off",
+                access_log=False,
+                timeout_graceful_shutdown=3,
+            )
+        )
+        loop = asyncio.get_running_loop()
+
+        def stop() -> None:
+            daemon.manager.bus.close()  # event streams end, so uvicorn need not wait for them
+            server.request_exit()
+
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(signum, stop)
+        serving = asyncio.ensure_future(server.serve())
+        while not server.started and not serving.done():
+            await asyncio.sleep(0.01)
+        if serving.done():  # it could not bind: say why, in one line
+            serving.result()
+            raise ConfigError(f"cannot listen on {host}:{port} (see the message above)")
+        bound = _bound_port(server) or port
+        # Everything imported and built by now lives as long as the process: out of the collector's
+        # sight, a full collection no longer walks ~150 000 objects (50 ms of a stalled loop) each time.
+        gc.freeze()
+        # The loop's thread waits for the GIL after each SQLite call or socket read while worker threads
+        # (checks of submitted jobs, the store's fsyncs) compute: hand it over after 1 ms, not 5.
+        sys.setswitchinterval(0.001)
+        robots = ", ".join(f"{n} on {r.port.link.name}" for n, r in daemon.robots.items())
+        log.info("piezod %s: API on http://%s:%d (docs at /docs); robots: %s", "serving", host, bound, robots)
+        if notifier is not None:
+            notifier.ready(f"serving on {host}:{bound}; robots: {robots}")
+        pinger = asyncio.ensure_future(_watchdog(notifier))
+        stalls = StallReporter(config.daemon.stall_warning_ms / 1e3) if config.daemon.stall_warning_ms else None
+        if stalls is not None:
+            stalls.start()
+        try:
+            await serving
+        finally:
+            if stalls is not None:
+                stalls.stop()
+            pinger.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await pinger
+    finally:
+        if notifier is not None:
+            notifier.stopping("stopping the robots")
+        log.info("piezod: stopping the robots and closing")
+        await daemon.close()
+        if notifier is not None:
+            notifier.close()
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server, without its own signal handling.
+
+    uvicorn re-raises a captured SIGTERM once it has stopped serving, which would kill the
+    process before the robots are stopped; piezod handles the signals itself instead.
+    """
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+    def request_exit(self) -> None:
+        if self.should_exit:
+            self.force_exit = True  # a second Ctrl-C: do not wait for open connections
+        self.should_exit = True
+
+
+async def _watchdog(notifier: SystemdNotifier | None) -> None:
+    interval_s = watchdog_interval_s()
+    if notifier is None or interval_s is None:
+        return
+    while True:  # from the event loop itself: a loop that hangs stops the pings
+        notifier.watchdog()
+        await asyncio.sleep(interval_s)
+
+
+def _bound_port(server: uvicorn.Server) -> int | None:
+    for s in getattr(server, "servers", []):
+        for sock in getattr(s, "sockets", []):
+            if sock.family in (socket.AF_INET, socket.AF_INET6):
+                return int(sock.getsockname()[1])
+    return None

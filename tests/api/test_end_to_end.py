@@ -1,0 +1,235 @@
+"""The lab's setup, end to end over HTTP: `piezod serve` in one process, the board (`piezod emulate`) in
+another, a pretend USB-CAN adapter's pty between them; jobs submitted, followed on SSE, paused, cancelled,
+estopped, and the daemon restarted under a running job."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+KEY = "e2e-key-" + "x" * 24
+NODE = 4
+SPEED_UM_S = 20.0
+
+
+def piezod(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "piezod.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+class Server:
+    """`piezod serve` on an ephemeral port; its log is drained in a thread (and kept for messages)."""
+
+    def __init__(self, config: Path, state: Path) -> None:
+        self.process = piezod("serve", "--config", str(config), "--state-dir", str(state), "--port", "0")
+        self.log: list[str] = []
+        found = threading.Event()
+        self.url = ""
+
+        def drain() -> None:
+            assert self.process.stderr is not None
+            for line in self.process.stderr:
+                self.log.append(line)
+                match = re.search(r"API on (http://127\.0\.0\.1:\d+)", line)
+                if match:
+                    self.url = match.group(1)
+                    found.set()
+
+        threading.Thread(target=drain, daemon=True).start()
+        assert found.wait(30), "".join(self.log)
+        self.http = httpx.Client(base_url=self.url, headers={"X-API-Key": KEY}, timeout=10)
+
+    def stop(self, sig: int = signal.SIGTERM) -> int:
+        self.http.close()
+        self.process.send_signal(sig)
+        return self.process.wait(timeout=30)
+
+
+@contextlib.contextmanager
+def board(log: Path, start_um: tuple[float, float]) -> Iterator[str]:
+    process = piezod(
+        "emulate", "--node", str(NODE), "--alpha", "45", "--speed", str(SPEED_UM_S), "--log", str(log), "--quiet",
+        "--start", str(start_um[0]), str(start_um[1]),
+    )  # fmt: skip
+    try:
+        assert process.stdout is not None
+        banner = process.stdout.readline()
+        yield next(w for w in banner.replace(",", " ").split() if w.startswith("/dev/pts/"))
+    finally:
+        process.send_signal(signal.SIGTERM)
+        process.wait(timeout=20)
+
+
+def config_file(path: Path, pty: str) -> Path:
+    path.write_text(
+        f"""
+[daemon]
+api_key = "{KEY}"
+
+[[robot]]
+name = "stage"
+link = "slcan:{pty}"
+node_id = {NODE}
+bitrate = 1000000
+interface_options = {{ sleep_after_open = 0 }}
+[robot.calibration]
+alpha_deg = 45
+speed_um_s = {SPEED_UM_S}
+""",
+        encoding="utf-8",
+    )
+    return path
+
+
+def sine(x_start: float, x_end: float) -> dict[str, Any]:
+    return {
+        "robot": "stage",
+        "curve": {"kind": "function", "expr": "sin(x)", "x_start": x_start, "x_end": x_end},
+        "epsilon_um": 0.05,
+        "alpha_deg": 45,
+    }
+
+
+def wait(server: Server, job_id: int, condition: Any, timeout_s: float = 60.0) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        job: dict[str, Any] = server.http.get(f"/v1/jobs/{job_id}").json()
+        if condition(job):
+            return job
+        assert time.monotonic() < deadline, job
+        time.sleep(0.05)
+
+
+FINISHED = {"completed", "cancelled", "estopped", "failed", "interrupted"}
+
+
+class Follower:
+    """Everything on GET /v1/events, collected in a thread from before the job is submitted."""
+
+    def __init__(self, server: Server) -> None:
+        self.events: list[dict[str, Any]] = []
+        self.connected = threading.Event()
+        self.thread = threading.Thread(target=self._run, args=(server.url,), daemon=True)
+        self.thread.start()
+        assert self.connected.wait(10), "no event stream"
+
+    def _run(self, url: str) -> None:
+        with contextlib.suppress(httpx.HTTPError), httpx.stream("GET", url + "/v1/events", timeout=120) as response:
+            assert response.headers["content-type"].startswith("text/event-stream")
+            data: list[str] = []
+            for line in response.iter_lines():
+                if line.startswith("data:"):
+                    data.append(line[5:].strip())
+                elif not line and data:
+                    self.events.append(json.loads("\n".join(data)))
+                    data = []
+                    self.connected.set()  # the first event is each robot's state
+
+    def until_finished(self, job_id: int, timeout_s: float = 60.0) -> list[dict[str, Any]]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            mine = [e for e in list(self.events) if e.get("job") == job_id]
+            if any(e["type"] == "job" and e["state"] in FINISHED for e in mine):
+                return mine
+            time.sleep(0.05)
+        raise AssertionError(f"job {job_id} did not finish; events: {self.events[-5:]}")
+
+
+@pytest.fixture
+def lab(tmp_path: Path) -> Iterator[tuple[Server, Path, Path, Path]]:
+    log = tmp_path / "executed.csv"
+    start = (-math.pi - 0.0707, -0.0707)  # near the plan's start on g**; refined below
+    from piezod.planning.curves import FunctionCurve
+    from piezod.planning.switching_leg import plan_switching_legs
+
+    plan = plan_switching_legs(FunctionCurve("sin(x)", -math.pi, math.pi), epsilon=0.05, alpha_deg=45.0)
+    start = plan.start_point or start
+    with board(log, start) as pty:
+        config = config_file(tmp_path / "piezod.toml", pty)
+        server = Server(config, tmp_path / "state")
+        try:
+            yield server, config, tmp_path / "state", log
+        finally:
+            if server.process.poll() is None:
+                assert server.stop() == 0
+
+
+@pytest.mark.timeout(240)
+def test_the_lab_over_http(lab: tuple[Server, Path, Path, Path]) -> None:
+    server, config, state, log = lab
+    # 1. submit, follow on SSE to completion, check where the robot really ended up
+    follower = Follower(server)
+    created = server.http.post("/v1/jobs", json=sine(-math.pi, math.pi))
+    assert created.status_code == 201, created.text
+    job_id = created.json()["id"]
+    events = follower.until_finished(job_id)
+    states = [e["state"] for e in events if e["type"] == "job"]
+    assert states == ["queued", "planning", "ready", "running", "completed"], states
+    done_counts = [e["segments_done"] for e in events if e["type"] == "progress"]
+    assert done_counts == sorted(done_counts) and done_counts, "progress only grows"
+    job = server.http.get(f"/v1/jobs/{job_id}").json()
+    total = job["progress"]["segments_total"]
+    assert job["state"] == "completed" and job["progress"]["segments_done"] == total
+    assert job["timings"]["running_s"] > 0 and job["timings"]["estimated_duration_s"] > 0
+    with log.open(newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert [int(r["seq"]) for r in rows] == list(range(total))
+    true_end = (float(rows[-1]["end_x_um"]), float(rows[-1]["end_y_um"]))
+    assert math.dist(true_end, (math.pi, 0.0)) <= 0.05 + 1e-3
+    plot = server.http.get(f"/v1/jobs/{job_id}/plot.png")
+    assert plot.status_code == 200 and plot.content.startswith(b"\x89PNG")
+
+    # 2. pause and resume a long job, then cancel it
+    long_id = server.http.post("/v1/jobs", json=sine(-30.0, 30.0)).json()["id"]
+    wait(server, long_id, lambda j: j["state"] == "running" and j["progress"]["segments_done"] > 5)
+    paused = server.http.post(f"/v1/jobs/{long_id}/pause")
+    assert paused.status_code == 200 and paused.json()["state"] == "paused"
+    time.sleep(0.2)
+    held = server.http.get(f"/v1/jobs/{long_id}").json()["progress"]["segments_done"]
+    time.sleep(0.5)
+    assert server.http.get(f"/v1/jobs/{long_id}").json()["progress"]["segments_done"] == held  # it stands still
+    assert server.http.get("/v1/robots/stage").json()["board_state"] == "hold"
+    assert server.http.post(f"/v1/jobs/{long_id}/resume").json()["state"] == "running"
+    wait(server, long_id, lambda j: j["progress"]["segments_done"] > held + 5)
+    cancelled = server.http.post(f"/v1/jobs/{long_id}/cancel").json()
+    assert cancelled["state"] == "cancelled", cancelled
+
+    # 3. ESTOP in the middle of a job; the robot stays latched until its fault is cleared
+    estop_id = server.http.post("/v1/jobs", json=sine(-30.0, 30.0)).json()["id"]
+    wait(server, estop_id, lambda j: j["state"] == "running" and j["progress"]["segments_done"] > 5)
+    assert server.http.post("/v1/estop").json() == {"estopped": ["stage"], "not_connected": []}
+    assert wait(server, estop_id, lambda j: j["state"] in FINISHED)["state"] == "estopped"
+    robot = server.http.get("/v1/robots/stage").json()
+    assert robot["estopped"] and server.http.get("/healthz").json()["status"] == "degraded"
+    cleared = server.http.post("/v1/robots/stage/clear-fault")
+    assert cleared.status_code == 200 and not cleared.json()["estopped"]
+    assert "piezod_estops_total 1.0" in server.http.get("/metrics").text
+
+    # 4. the daemon restarted under a running job: it stops the board, the job is interrupted, the queue goes on
+    running = server.http.post("/v1/jobs", json=sine(-30.0, 30.0)).json()["id"]
+    queued = server.http.post("/v1/jobs", json=sine(0.0, 1.0)).json()["id"]
+    wait(server, running, lambda j: j["state"] == "running" and j["progress"]["segments_done"] > 5)
+    assert server.stop(signal.SIGTERM) == 0
+    assert "stopping the robots" in "".join(server.log)
+    again = Server(config, state)
+    try:
+        interrupted = again.http.get(f"/v1/jobs/{running}").json()
+        assert interrupted["state"] == "interrupted" and interrupted["reason"] == "the daemon was stopped"
+        assert wait(again, queued, lambda j: j["state"] in FINISHED)["state"] == "completed"
+    finally:
+        assert again.stop() == 0

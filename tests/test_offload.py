@@ -1,0 +1,104 @@
+"""ChildPool: work in child processes, with results, errors, progress, cancellation and deaths."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from piezod.errors import OffloadError, ParameterError
+from piezod.offload import ChildPool
+
+POOL = ChildPool(2)
+
+
+def square_in_child(value: int) -> tuple[int, int]:
+    return value * value, os.getpid()
+
+
+def refuse(field: str) -> None:
+    raise ParameterError("ε must be positive", field=field)
+
+
+def report_then_sleep(pid_file: str, *, on_progress: Callable[[float], None]) -> None:
+    Path(pid_file).write_text(str(os.getpid()))
+    for fraction in (0.25, 0.5):
+        on_progress(fraction)
+    time.sleep(60)
+
+
+def die() -> None:
+    os._exit(3)
+
+
+def unpicklable() -> object:
+    return lambda: None
+
+
+def hold(seconds: float) -> float:
+    started = time.monotonic()
+    time.sleep(seconds)
+    return started
+
+
+def test_the_result_comes_from_another_process() -> None:
+    result, pid = asyncio.run(POOL.run(square_in_child, 12))
+    assert result == 144 and pid != os.getpid()
+
+
+def test_an_error_is_raised_here_with_its_field() -> None:
+    with pytest.raises(ParameterError, match="ε must be positive") as caught:
+        asyncio.run(POOL.run(refuse, "epsilon_um"))
+    assert caught.value.field == "epsilon_um"
+
+
+def test_progress_arrives_and_cancelling_kills_the_child(tmp_path: Path) -> None:
+    pid_file = tmp_path / "pid"
+    seen: list[float] = []
+
+    async def scenario() -> None:
+        task = asyncio.ensure_future(POOL.run(report_then_sleep, str(pid_file), on_progress=seen.append))
+        while len(seen) < 2:
+            await asyncio.sleep(0.01)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(scenario())
+    assert seen == [0.25, 0.5]
+    with pytest.raises(ProcessLookupError):
+        os.kill(int(pid_file.read_text()), 0)  # gone, not left sleeping
+
+
+def test_an_exception_from_the_progress_sink_ends_the_task(tmp_path: Path) -> None:
+    def sink(fraction: float) -> None:
+        raise KeyError("enough")
+
+    with pytest.raises(KeyError):
+        asyncio.run(POOL.run(report_then_sleep, str(tmp_path / "pid"), on_progress=sink))
+    with pytest.raises(ProcessLookupError):
+        os.kill(int((tmp_path / "pid").read_text()), 0)
+
+
+def test_a_child_that_dies_is_an_offload_error() -> None:
+    with pytest.raises(OffloadError, match=r"worker process of die died \(exit code 3\)"):
+        asyncio.run(POOL.run(die))
+
+
+def test_a_result_that_does_not_pickle_is_an_offload_error() -> None:
+    with pytest.raises(OffloadError, match="result could not be sent back"):
+        asyncio.run(POOL.run(unpicklable))
+
+
+def test_at_most_processes_tasks_run_at_once() -> None:
+    pool = ChildPool(1)
+
+    async def scenario() -> list[float]:
+        return list(await asyncio.gather(pool.run(hold, 0.3), pool.run(hold, 0.3)))
+
+    first, second = sorted(asyncio.run(scenario()))
+    assert second - first >= 0.3  # the second started only when the first had finished
