@@ -37,13 +37,16 @@ async def test_lawicel_conversation_byte_by_byte() -> None:
         frame = f"t{identifier:03X}{len(data)}{data.hex().upper()}\r".encode()
         assert await exchange(port, frame) == b"\a"
         assert await exchange(port, b"O\r") == b"\r"
-        reply = await exchange(port, frame, wait=0.2)
-        assert reply.startswith(b"z\r")
-        lines = [line for line in reply[2:].split(b"\r") if line]
+        reply = [line for line in (await exchange(port, frame, wait=0.2)).split(b"\r") if line]
+        assert b"z" in reply  # sent (STATUS heartbeats may come first)
+        lines = [line for line in reply if line.startswith(b"t")]
+        assert len(lines) == len(reply) - 1
         decoded = [decode_can(int(line[1:4], 16), bytes.fromhex(line[5:].decode())) for line in lines]
         infos = [m for _, m in decoded if isinstance(m, Info)]
         assert infos and infos[0].boot_id == 0x1234 and infos[0].sectors == 3
-        assert (await exchange(port, b"T1234567880011223344556677\r")).startswith(b"Z\r")  # extended: not ours
+        # extended: not ours, but acknowledged ("Z"), perhaps after the board's own STATUS heartbeats ("t...")
+        lines = (await exchange(port, b"T1234567880011223344556677\r")).split(b"\r")
+        assert b"Z" in lines and all(line == b"Z" or line.startswith(b"t") for line in lines if line)
         assert await exchange(port, b"C\r") == b"\r"
     finally:
         port.close()
