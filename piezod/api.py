@@ -204,13 +204,7 @@ def create_app(daemon: Daemon, *, api_key: str | None = None, max_body_bytes: in
 
     changes = [Depends(require_key)]
 
-    @app.middleware("http")
-    async def observe(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
-        started = time.perf_counter()
-        response = await call_next(request)
-        route = request.scope.get("route")
-        metrics.observe_request(getattr(route, "path", "unmatched"), request.method, time.perf_counter() - started)
-        return response
+    app.add_middleware(_Timing, metrics=metrics)
 
     _install_error_handlers(app)
 
@@ -561,6 +555,28 @@ Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[Message]]
 Send = Callable[[Message], Awaitable[None]]
+
+
+class _Timing:
+    """Each request's duration into the metrics, by route template (plain ASGI: Starlette's
+    BaseHTTPMiddleware costs a task group per request)."""
+
+    def __init__(self, app: Callable[[Scope, Receive, Send], Awaitable[None]], metrics: Metrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            route = scope.get("route")
+            self.metrics.observe_request(
+                getattr(route, "path", "unmatched"), scope["method"], time.perf_counter() - started
+            )
 
 
 class _BodyLimit:

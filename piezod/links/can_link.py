@@ -3,8 +3,9 @@
 ``socketcan`` on a lab machine, ``virtual`` in-process, ``slcan`` over a serial port or
 pty (a CANable-style USB adapter, or the emulator's), ``pcan``, ``kvaser``, … python-can's
 Notifier reads on the loop (or on its own thread for buses without a file descriptor)
-into an asyncio reader; frames are sent without blocking the loop. python-can's errors
-are translated into LinkError here, at the edge that calls it.
+into an asyncio reader; frames are sent without blocking the loop: SocketCAN's send does
+not block, and interfaces that write to a serial port (slcan) get a writer thread. python-can's
+errors are translated into LinkError here, at the edge that calls it.
 """
 
 from __future__ import annotations
@@ -12,14 +13,23 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import errno
+import itertools
+import queue
 import socket
+import threading
 from collections.abc import Iterable
 from typing import Any
 
 from firmware_protocol import Direction, RemoteProtocolError, decode_can
-from firmware_protocol.can_codec import BROADCAST_NODE, NODE_MASK
+from firmware_protocol.can_codec import BROADCAST_NODE, NODE_MASK, TYPE_MASK, can_id
+from firmware_protocol.messages import MessageType
 from piezod.errors import LinkError, LinkLostError, TransmitBusyError
 from piezod.links.base import Frame, Link
+
+#: python-can interfaces whose send() is a blocking write to a serial port: when the adapter's buffer
+#: is full (a saturated bus, or a slow reader on the far side of a pty) it waits, tens of ms measured
+SERIAL_PORT_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
+ESTOP_IDENTIFIERS = can_id(MessageType.ESTOP, 0)  # the type bits of every node's ESTOP
 
 
 class CanLink(Link):
@@ -52,6 +62,7 @@ class CanLink(Link):
         self._notifier: Any = None
         self._reader: Any = None
         self._pump: asyncio.Task[None] | None = None
+        self._writer: _WriterThread | None = None
 
     def _filters(self) -> list[dict[str, int]] | None:
         """Receive filters on the node id bits: the host hears its boards, a board its node and broadcasts."""
@@ -79,6 +90,8 @@ class CanLink(Link):
         self._reader = can.AsyncBufferedReader()
         self._notifier = can.Notifier(self._bus, [self._reader, _error_listener(self, loop)], timeout=0.1, loop=loop)
         self._pump = loop.create_task(self._read_frames(), name=f"{self.name} reader")
+        if self.interface in SERIAL_PORT_INTERFACES:
+            self._writer = _WriterThread(self, loop)
 
     async def _read_frames(self) -> None:
         wanted = Direction.BOARD_TO_HOST if self.side == "host" else Direction.HOST_TO_BOARD
@@ -95,6 +108,9 @@ class CanLink(Link):
                 self._deliver(node_id, message)
 
     async def _close_transport(self) -> None:
+        if self._writer is not None:
+            writer, self._writer = self._writer, None
+            await writer.close()
         if self._pump is not None:
             self._pump.cancel()
             self._pump = None
@@ -112,8 +128,13 @@ class CanLink(Link):
         arbitration_id, data = frame
         if self._bus is None:
             raise LinkLostError(f"link {self.name} has no bus")
+        message = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+        if self._writer is not None:
+            self._writer.put(message)  # TransmitBusyError while its queue is full: the caller waits
+            self.stats.bytes_sent += len(data)
+            return
         try:
-            self._bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False), timeout=0)
+            self._bus.send(message, timeout=0)
         except can.CanOperationError as err:
             # SocketCAN: ENOBUFS while the interface's queue is full (txqueuelen, ~10 on can0), or
             # no room in the socket's buffer; both clear as frames leave. Anything else is fatal.
@@ -122,6 +143,55 @@ class CanLink(Link):
             self._lost(err)
             raise LinkLostError(f"link {self.name}: cannot send: {err}") from err
         self.stats.bytes_sent += len(data)
+
+
+class _WriterThread:
+    """Sends a link's frames from a thread of its own, the most urgent (lowest identifier) first.
+
+    Like a controller's transmit mailboxes: an ESTOP overtakes the segments still waiting here.
+    The queue is short (``capacity`` frames), and full is TransmitBusyError, so the host's
+    credit and backpressure work as with SocketCAN. A failed write ends the link, in the loop.
+    """
+
+    def __init__(self, link: CanLink, loop: asyncio.AbstractEventLoop, capacity: int = 32) -> None:
+        self.link = link
+        self.loop = loop
+        self.capacity = capacity
+        self._queue: queue.PriorityQueue[tuple[int, int, Any]] = queue.PriorityQueue()
+        self._space = threading.BoundedSemaphore(capacity)
+        self._order = itertools.count()
+        self.thread = threading.Thread(target=self._run, name=f"{link.name} writer", daemon=True)
+        self.thread.start()
+
+    def put(self, message: Any) -> None:
+        """Queue a frame; an ESTOP always finds room (it is not counted against the capacity)."""
+        counted = (message.arbitration_id & TYPE_MASK) != ESTOP_IDENTIFIERS
+        if counted and not self._space.acquire(blocking=False):
+            raise TransmitBusyError(f"{self.capacity} frames wait for the serial port of {self.link.name}")
+        self._queue.put((message.arbitration_id, next(self._order), (message, counted)))
+
+    async def close(self) -> None:
+        """Stop the thread (frames still waiting go nowhere now) and wait for it, off the loop."""
+        self._queue.put((-1, -1, None))
+        await asyncio.get_running_loop().run_in_executor(None, self.thread.join, 2.0)
+
+    def _run(self) -> None:
+        bus = self.link._bus
+        while True:
+            _, _, item = self._queue.get()
+            if item is None:
+                return
+            message, counted = item
+            try:
+                bus.send(message)
+            except Exception as err:  # the port went away: the loop learns it, and the link is lost
+                lost = LinkLostError(f"link {self.link.name}: cannot send: {err}")
+                with contextlib.suppress(RuntimeError):  # the loop is closed already
+                    self.loop.call_soon_threadsafe(self.link._lost, lost)
+                return
+            finally:
+                if counted:
+                    self._space.release()
 
 
 #: SocketCAN's default socket buffer holds about 280 frames; ask for room for a few thousand

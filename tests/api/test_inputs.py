@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
 from collections.abc import AsyncIterator
@@ -147,6 +148,8 @@ async def test_unknown_things_and_wrong_states(api: httpx.AsyncClient) -> None:
     for _ in range(500):
         if (await api.get(f"/v1/jobs/{job_id}")).json()["state"] == "completed":
             break
+        await asyncio.sleep(0.02)
+    assert (await api.get(f"/v1/jobs/{job_id}")).json()["state"] == "completed"
     done = await api.post(f"/v1/jobs/{job_id}/pause")
     assert done.status_code == 409 and "only a running job can pause" in done.json()["detail"]
     again = await api.post(f"/v1/jobs/{job_id}/cancel")
