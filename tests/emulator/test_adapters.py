@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import can
 import serial
@@ -14,9 +15,15 @@ from piezod.links.pty import PtySerialLink
 
 
 async def exchange(port: serial.Serial, command: bytes, wait: float = 0.05) -> bytes:
+    """Send a command; what came back within ``wait``, and until it ends a line (a busy machine is slow)."""
     port.write(command)
     await asyncio.sleep(wait)
-    return port.read(port.in_waiting or 1)
+    reply = port.read(port.in_waiting or 1)
+    deadline = time.monotonic() + 2.0
+    while not reply.endswith((b"\r", b"\a")) and time.monotonic() < deadline:
+        await asyncio.sleep(0.01)
+        reply += port.read(port.in_waiting or 1)
+    return reply
 
 
 async def test_lawicel_conversation_byte_by_byte() -> None:
