@@ -61,11 +61,14 @@ class ChildPool:
             child = self._context.Process(
                 target=_child_main, args=(sender, function, args, kwargs, on_progress is not None), daemon=True
             )
+            starting = asyncio.ensure_future(asyncio.to_thread(child.start))  # the forkserver may be starting
             try:
-                await asyncio.to_thread(child.start)  # a round trip to the forkserver, which may be starting
-            finally:
-                sender.close()
-            try:
+                try:
+                    await asyncio.shield(starting)
+                finally:
+                    with contextlib.suppress(Exception):
+                        await starting  # even when cancelled: a started child is one that can be killed
+                    sender.close()
                 while True:
                     try:
                         kind, value = await asyncio.to_thread(receiver.recv)
@@ -83,9 +86,10 @@ class ChildPool:
                     else:
                         raise value
             finally:
-                if child.is_alive():
-                    child.kill()
-                await asyncio.to_thread(child.join)  # the reading thread then sees EOF and ends
+                if child.pid is not None:
+                    if child.is_alive():
+                        child.kill()
+                    await asyncio.to_thread(child.join)  # the reading thread then sees EOF and ends
                 receiver.close()
 
 

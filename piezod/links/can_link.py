@@ -29,6 +29,7 @@ from piezod.links.base import Frame, Link
 #: python-can interfaces whose send() is a blocking write to a serial port: when the adapter's buffer
 #: is full (a saturated bus, or a slow reader on the far side of a pty) it waits, tens of ms measured
 SERIAL_PORT_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"})
+WRITE_BATCH_FRAMES = 8
 ESTOP_IDENTIFIERS = can_id(MessageType.ESTOP, 0)  # the type bits of every node's ESTOP
 
 
@@ -177,21 +178,40 @@ class _WriterThread:
 
     def _run(self) -> None:
         bus = self.link._bus
+        port = getattr(bus, "serialPortOrig", None) if self.link.interface == "slcan" else None
         while True:
-            _, _, item = self._queue.get()
-            if item is None:
-                return
-            message, counted = item
+            # a few more of what waits, if any: fewer wake-ups of this thread and fewer writes, while
+            # an ESTOP that comes meanwhile waits behind no more than a batch
+            batch = [self._queue.get()]
+            with contextlib.suppress(queue.Empty):
+                while len(batch) < WRITE_BATCH_FRAMES:
+                    batch.append(self._queue.get_nowait())
+            batch.sort(key=lambda entry: entry[:2])
+            items = [item for _, _, item in batch]
+            stop = None in items
+            messages = items[: items.index(None)] if stop else items
             try:
-                bus.send(message)
+                if port is not None:  # the LAWICEL lines python-can would write, without its tcdrain per frame
+                    port.write(b"".join(_slcan_line(message) for message, _ in messages))
+                else:
+                    for message, _ in messages:
+                        bus.send(message)
             except Exception as err:  # the port went away: the loop learns it, and the link is lost
                 lost = LinkLostError(f"link {self.link.name}: cannot send: {err}")
                 with contextlib.suppress(RuntimeError):  # the loop is closed already
                     self.loop.call_soon_threadsafe(self.link._lost, lost)
                 return
             finally:
-                if counted:
-                    self._space.release()
+                for item in items:
+                    if item is not None and item[1]:
+                        self._space.release()
+            if stop:
+                return
+
+
+def _slcan_line(message: Any) -> bytes:
+    """A classic standard-identifier data frame as an slcan (LAWICEL) transmit command."""
+    return b"t%03X%d%s\r" % (message.arbitration_id, len(message.data), bytes(message.data).hex().upper().encode())
 
 
 #: SocketCAN's default socket buffer holds about 280 frames; ask for room for a few thousand

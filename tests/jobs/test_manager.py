@@ -90,7 +90,7 @@ async def test_a_job_goes_through_every_state_and_leaves_its_record(tmp_path: Pa
 
 
 async def test_one_robot_runs_its_jobs_in_order_robots_run_in_parallel(tmp_path: Path) -> None:
-    slow = {"execution_speed": 5.0}
+    slow = {"execution_speed": 2.0}  # jobs of about a second: they overlap even on a loaded machine
     robots = [robot(n, link="virtual:shared", node_id=i, emulator=slow) for i, n in enumerate(("a", "b"), start=1)]
     async with daemon(tmp_path, *robots) as d:
         jobs = {name: [d.manager.submit(request(name)) for _ in range(2)] for name in ("a", "b")}

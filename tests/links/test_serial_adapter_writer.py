@@ -14,7 +14,7 @@ import pytest
 
 from firmware_protocol import Estop, Heartbeat, decode_can
 from piezod.errors import LinkLostError
-from piezod.links.can_link import CanLink
+from piezod.links.can_link import WRITE_BATCH_FRAMES, CanLink
 
 
 def adapter_pty() -> tuple[int, str]:
@@ -80,7 +80,8 @@ async def test_an_estop_overtakes_the_frames_waiting_for_the_port() -> None:
         lines = drain(master)
         kinds = [type(decode_can(int(line[1:4], 16), bytes.fromhex(line[5:].decode()))[1]) for line in lines]
         assert kinds.count(Estop) == 1
-        assert len(kinds) - kinds.index(Estop) - 1 >= 30  # the queue's heartbeats went after it
+        # behind at most the batch the writer was in the middle of; the queue's heartbeats went after it
+        assert len(kinds) - kinds.index(Estop) - 1 >= link._writer.capacity - WRITE_BATCH_FRAMES
     finally:
         flooding.cancel()
         drain(master, 0.1)
