@@ -179,6 +179,8 @@ class _WriterThread:
     def _run(self) -> None:
         bus = self.link._bus
         port = getattr(bus, "serialPortOrig", None) if self.link.interface == "slcan" else None
+        if port is not None:
+            port.write_timeout = None  # whole lines, blocking: this thread is the one that waits
         while True:
             # a few more of what waits, if any: fewer wake-ups of this thread and fewer writes, while
             # an ESTOP that comes meanwhile waits behind no more than a batch
