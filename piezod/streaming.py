@@ -147,7 +147,7 @@ class Port:
         self.robots: dict[int, Robot] = {}
         self._reader: asyncio.Task[None] | None = None
         self._closing = False
-        self._estop_tasks: set[asyncio.Task[bool]] = set()
+        self._urgent_tasks: set[asyncio.Task[bool]] = set()
         self.last_error: str = ""
 
     def attach(self, robot: Robot) -> None:
@@ -191,8 +191,8 @@ class Port:
         if self.link.send_urgent(message, node_id):
             return
         task = asyncio.get_running_loop().create_task(self.send(message, node_id))
-        self._estop_tasks.add(task)
-        task.add_done_callback(self._estop_tasks.discard)
+        self._urgent_tasks.add(task)
+        task.add_done_callback(self._urgent_tasks.discard)
 
     async def _read(self) -> None:
         loop = asyncio.get_running_loop()

@@ -40,7 +40,6 @@ from piezod.jobs.model import Job, JobEvent, JobRequest, JobState, Progress
 from piezod.jobs.prepare import check_curve, plan_job
 from piezod.jobs.store import JobStore
 from piezod.offload import ChildPool
-from piezod.planning.curves import Curve
 from piezod.planning.plan import Plan, PlanStatus
 from piezod.segments import Calibration, plan_segments
 from piezod.streaming import Outcome, Robot, StreamResult
@@ -132,21 +131,6 @@ class JobManager:
 
     # --- what users ask for -------------------------------------------------------------------------------
 
-    def check(self, request: JobRequest) -> tuple[Curve, Calibration]:
-        """Everything about a request that can be known before planning; raises what the API turns into a 4xx.
-
-        Returns the curve and the calibration the job will run with (the robot's, with the
-        request's excitation overrides).
-
-        Raises:
-            JobNotFoundError: no robot of that name.
-            InputError: the curve cannot be parsed or is not smooth (sampled over its whole range),
-                α / sectors contradict the robot, the excitation is invalid, or the curve is far
-                too long for ε.
-        """
-        calibration = self.calibration_for(request)  # the robot first: an unknown one is the first thing to say
-        return check_curve(request, self.max_plan_legs), calibration
-
     def calibration_for(self, request: JobRequest) -> Calibration:
         """The calibration a request runs with: its robot's, with the request's overrides; checked against it.
 
@@ -183,13 +167,18 @@ class JobManager:
         return job
 
     def accept(self, request: JobRequest) -> Job:
-        """Check a job (see ``check``) and store it durably; thread-safe, so the API runs it off the event loop.
+        """Check a job and store it durably; thread-safe, so the API runs it off the event loop.
+
+        Everything that can be known before planning is checked: the robot (an unknown one first),
+        α, m and the excitation against it, and the curve sampled over its whole range.
 
         Raises:
-            JobNotFoundError, InputError: see ``check``.
+            JobNotFoundError: no robot of that name.
+            InputError: see ``calibration_for`` and ``check_curve``.
             StoreError: the database could not store it (then it was not accepted).
         """
-        self.check(request)
+        self.calibration_for(request)
+        check_curve(request, self.max_plan_legs)
         return self.store.add(request, self.clock())
 
     def announce(self, job: Job) -> None:

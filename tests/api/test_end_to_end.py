@@ -10,8 +10,6 @@ import json
 import math
 import re
 import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -21,15 +19,11 @@ from typing import Any
 import httpx
 import pytest
 
+from tests.processes import board, piezod, slcan_robot
+
 KEY = "e2e-key-" + "x" * 24
 NODE = 4
 SPEED_UM_S = 20.0
-
-
-def piezod(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "piezod.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
 
 
 class Server:
@@ -60,40 +54,20 @@ class Server:
         return self.process.wait(timeout=30)
 
 
-@contextlib.contextmanager
-def board(log: Path, start_um: tuple[float, float]) -> Iterator[str]:
-    process = piezod(
-        "emulate", "--node", str(NODE), "--alpha", "45", "--speed", str(SPEED_UM_S), "--log", str(log), "--quiet",
-        "--start", str(start_um[0]), str(start_um[1]),
-    )  # fmt: skip
-    try:
-        assert process.stdout is not None
-        banner = process.stdout.readline()
-        yield next(w for w in banner.replace(",", " ").split() if w.startswith("/dev/pts/"))
-    finally:
-        process.send_signal(signal.SIGTERM)
-        process.wait(timeout=20)
-
-
 def config_file(path: Path, pty: str) -> Path:
     path.write_text(
         f"""
 [daemon]
 api_key = "{KEY}"
-
-[[robot]]
-name = "stage"
-link = "slcan:{pty}"
-node_id = {NODE}
-bitrate = 1000000
-interface_options = {{ sleep_after_open = 0 }}
-[robot.calibration]
-alpha_deg = 45
-speed_um_s = {SPEED_UM_S}
-""",
+"""
+        + slcan_robot(pty, node=NODE, speed_um_s=SPEED_UM_S),
         encoding="utf-8",
     )
     return path
+
+
+def board_at(log: Path, start_um: tuple[float, float]) -> contextlib.AbstractContextManager[str]:
+    return board(log, start_um, node=NODE, speed_um_s=SPEED_UM_S)
 
 
 def sine(x_start: float, x_end: float) -> dict[str, Any]:
@@ -159,7 +133,7 @@ def lab(tmp_path: Path) -> Iterator[tuple[Server, Path, Path, Path]]:
 
     plan = plan_switching_legs(FunctionCurve("sin(x)", -math.pi, math.pi), epsilon=0.05, alpha_deg=45.0)
     start = plan.start_point or start
-    with board(log, start) as pty:
+    with board_at(log, start) as pty:
         config = config_file(tmp_path / "piezod.toml", pty)
         server = Server(config, tmp_path / "state")
         try:

@@ -12,9 +12,8 @@ import itertools
 import math
 import signal
 import subprocess
-import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -24,51 +23,20 @@ from piezod.jobs.store import JobStore
 from piezod.planning.plan import Plan
 from piezod.planning.switching_leg import plan_switching_legs
 from piezod.segments import Calibration, plan_segments
+from tests.processes import board, piezod, slcan_robot
 
 NODE = 3
 SPEED_UM_S = 5.0  # slow enough that 64 queued segments outlast the board's watchdog (0.5 s)
 EPSILON = 0.05
 
 
-def piezod(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "piezod.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-
-
-@contextlib.contextmanager
-def board(log: Path, start_um: tuple[float, float]) -> Iterator[str]:
-    """``piezod emulate`` as a CANable-style adapter; yields its pty."""
-    process = piezod(
-        "emulate", "--node", str(NODE), "--alpha", "45", "--speed", str(SPEED_UM_S), "--log", str(log), "--quiet",
-        "--start", str(start_um[0]), str(start_um[1]),
-    )  # fmt: skip
-    try:
-        assert process.stdout is not None
-        banner = process.stdout.readline()
-        assert "slcan adapter on" in banner, banner
-        yield next(w for w in banner.replace(",", " ").split() if w.startswith("/dev/pts/"))
-    finally:
-        process.send_signal(signal.SIGTERM)
-        process.wait(timeout=20)
-
-
 def write_config(path: Path, pty: str) -> Path:
-    path.write_text(
-        f"""
-[[robot]]
-name = "stage"
-link = "slcan:{pty}"
-node_id = {NODE}
-bitrate = 1000000
-interface_options = {{ sleep_after_open = 0 }}
-[robot.calibration]
-alpha_deg = 45
-speed_um_s = {SPEED_UM_S}
-""",
-        encoding="utf-8",
-    )
+    path.write_text(slcan_robot(pty, node=NODE, speed_um_s=SPEED_UM_S), encoding="utf-8")
     return path
+
+
+def board_at(log: Path, start_um: tuple[float, float]) -> contextlib.AbstractContextManager[str]:
+    return board(log, start_um, node=NODE, speed_um_s=SPEED_UM_S)
 
 
 def sine(x_start: float, x_end: float) -> JobRequest:
@@ -112,7 +80,7 @@ def stop(daemon: subprocess.Popen[str]) -> str:
 def test_a_job_runs_across_processes_to_the_goal(tmp_path: Path) -> None:
     job_request = sine(-math.pi, math.pi)
     log = tmp_path / "executed.csv"
-    with board(log, start_of(job_request)) as pty:
+    with board_at(log, start_of(job_request)) as pty:
         store = JobStore(tmp_path / "state" / "jobs.sqlite3")
         store.open()
         job = store.add(job_request, time.time())
@@ -135,7 +103,7 @@ def test_a_job_runs_across_processes_to_the_goal(tmp_path: Path) -> None:
 def test_sigkill_mid_job_then_restart_interrupts_it_and_the_queue_carries_on(tmp_path: Path) -> None:
     long_job, next_job = sine(-3 * math.pi, 3 * math.pi), sine(0.0, math.pi)
     log = tmp_path / "executed.csv"
-    with board(log, start_of(long_job)) as pty:
+    with board_at(log, start_of(long_job)) as pty:
         config = write_config(tmp_path / "piezod.toml", pty)
         state = tmp_path / "state"
         store = JobStore(state / "jobs.sqlite3")
