@@ -15,8 +15,8 @@ import argparse
 import math
 import time
 
-from piezod.paper import TABLE1_CASES
 from piezod.planning.curves import FunctionCurve, sample_curve
+from piezod.planning.paper import TABLE1_CASES
 from piezod.planning.switching_leg import SAMPLES_PER_EPSILON, plan_switching_legs
 
 LEGS_PER_UNIT_X = 6.05  # y = sin x, ε = 0.1, α = 45°: Table 1 has 38 legs over 2π

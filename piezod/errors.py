@@ -23,7 +23,7 @@
     └── ClientError                the REST API refused a request, or the daemon cannot be reached
 
 Errors of the libraries underneath are translated where piezod calls them,
-with ``raise ... from err``; HTTP status codes are chosen only in ``piezod.api``.
+with ``raise ... from err``; HTTP status codes are chosen only in ``piezod.api.errors``.
 """
 
 from __future__ import annotations

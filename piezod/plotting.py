@@ -135,7 +135,7 @@ def plan_png(
     """A plan's picture as PNG bytes, with ``title`` above the plan's own.
 
     It takes the curve's factory (``JobRequest.build_curve``), not the curve, because it runs in
-    worker processes (``piezod.offload``) and a parsed expression does not pickle.
+    worker processes (``piezod.daemon.workers``) and a parsed expression does not pickle.
     """
     figure = plan_figure(build_curve(), plan, unit=unit, executed=executed)
     axes = figure.axes[0]

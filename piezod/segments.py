@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 
 from firmware_protocol import MAX_AMPLITUDE_V, MAX_FREQUENCY_HZ, MAX_SEGMENT_DURATION_US
 from piezod.errors import ParameterError
+from piezod.physics import MotionLaw
 from piezod.planning.plan import Plan
+from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
 from piezod.validation import finite_number
 
 
@@ -26,7 +28,8 @@ class Calibration:
     ``speed_um_s`` is each sector's speed at the reference excitation. The excitation used
     is ``amplitude_v`` at ``frequency_hz``; speed scales in proportion to the amplitude
     and with the plate's resonance (centre ``resonance_hz``, quality factor
-    ``quality_factor``) relative to the reference frequency: the emulator's law.
+    ``quality_factor``) relative to the reference frequency: ``piezod.physics``, the law the
+    emulator moves by.
     """
 
     sectors: int = 3
@@ -42,10 +45,17 @@ class Calibration:
     max_duration_us: int = MAX_SEGMENT_DURATION_US
     dead_time_us: int = 0  # the board's switching time between segments (time only, no motion)
     speeds: tuple[float, ...] = field(init=False, repr=False)
+    law: MotionLaw = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if isinstance(self.sectors, bool) or not isinstance(self.sectors, int) or not 2 <= self.sectors <= 12:
-            raise ParameterError(f"sectors must be from 2 to 12, not {self.sectors!r}", field="sectors")
+        if (
+            isinstance(self.sectors, bool)
+            or not isinstance(self.sectors, int)
+            or not MIN_SECTORS <= self.sectors <= MAX_SECTORS
+        ):
+            raise ParameterError(
+                f"sectors must be from {MIN_SECTORS} to {MAX_SECTORS}, not {self.sectors!r}", field="sectors"
+            )
         finite_number(self.alpha_deg, "alpha_deg", ParameterError)
         raw = (self.speed_um_s,) if isinstance(self.speed_um_s, int | float) else tuple(self.speed_um_s)
         speeds = tuple(finite_number(v, "speed_um_s", ParameterError) for v in raw)
@@ -82,22 +92,16 @@ class Calibration:
         object.__setattr__(self, "speeds", speeds)
         object.__setattr__(self, "frequency_hz", int(frequency))
         object.__setattr__(self, "amplitude_v", round(amplitude, 1))
-
-    def _resonance(self, frequency_hz: float) -> float:
-        ratio = frequency_hz / self.resonance_hz
-        return 1.0 / math.sqrt(1.0 + self.quality_factor**2 * (ratio - 1.0 / ratio) ** 2)
+        law = MotionLaw(self.sectors, self.alpha_deg, speeds, self.reference_amplitude_v,
+                        self.reference_frequency_hz, self.resonance_hz, self.quality_factor)  # fmt: skip
+        object.__setattr__(self, "law", law)
 
     def speed(self, sector: int) -> float:
         """µm/s of ``sector`` at the excitation used."""
-        return (
-            self.speeds[sector - 1]
-            * (self.amplitude_v / self.reference_amplitude_v)
-            * self._resonance(self.frequency_hz)
-            / self._resonance(self.reference_frequency_hz)
-        )
+        return self.law.speed_um_s(sector, self.amplitude_v, self.frequency_hz)
 
     def direction_deg(self, sector: int) -> float:
-        return self.alpha_deg + 360.0 / self.sectors * (sector - 1)
+        return self.law.direction_deg(sector)
 
 
 @dataclass(frozen=True)
@@ -191,14 +195,17 @@ def summarise(
     short_legs: Sequence[ShortLeg] = (),
 ) -> SegmentSummary:
     """Count, duration and expected end point of segments (consumes the iterator)."""
-    x, y = start_um
+    position = start_um
     count = 0
     total_us = 0
     for spec in specs:
         count += 1
         total_us += spec.duration_us + calibration.dead_time_us
-        distance = calibration.speed(spec.sector) * spec.duration_us / 1e6
-        angle = math.radians(calibration.direction_deg(spec.sector))
-        x += distance * math.cos(angle)
-        y += distance * math.sin(angle)
-    return SegmentSummary(count, total_us / 1e6, (x, y), tuple(short_legs))
+        position = dead_reckon(position, spec, calibration)
+    return SegmentSummary(count, total_us / 1e6, position, tuple(short_legs))
+
+
+def dead_reckon(position_um: tuple[float, float], spec: SegmentSpec, calibration: Calibration) -> tuple[float, float]:
+    """Where the robot should be after ``spec``, by the calibration: an estimate, not a measurement."""
+    dx, dy = calibration.law.displacement_um(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us)
+    return position_um[0] + dx, position_um[1] + dy

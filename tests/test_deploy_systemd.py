@@ -201,7 +201,7 @@ SANDBOXED = textwrap.dedent(
         assert err.errno == errno.EAFNOSUPPORT, err
 
     # What the daemon does with sockets: sd_notify, the API's listening socket, SocketCAN, netlink.
-    from piezod.systemd import SystemdNotifier
+    from piezod.daemon.systemd import SystemdNotifier
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as supervisor:
         supervisor.bind(os.path.join(sys.argv[2], "notify"))
         with SystemdNotifier(os.path.join(sys.argv[2], "notify")) as notifier:
@@ -218,9 +218,9 @@ SANDBOXED = textwrap.dedent(
     import numpy
     numpy.linalg.solve(numpy.eye(300) * 3 + 1, numpy.ones(300))  # OpenBLAS: its mbind() now fails quietly
     import scipy.interpolate, serial, can.interfaces.socketcan, can.interfaces.slcan
-    import piezod.serve  # uvicorn, FastAPI, the API
-    from piezod.config import parse_config
-    from piezod.daemon import Daemon
+    import piezod.daemon.serve  # uvicorn, FastAPI, the API
+    from piezod.daemon.config import parse_config
+    from piezod.daemon.daemon import Daemon
     from piezod.jobs.model import JobRequest
 
     async def job(state_dir):

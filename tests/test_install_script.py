@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from piezod.config import load_config
+from piezod.daemon.config import load_config
 
 REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "deploy" / "install.sh"

@@ -1,10 +1,8 @@
-"""How the emulated robot moves: the motion model. Pure: numbers in, velocities out.
+"""How the emulated robot moves: ``piezod.physics``' law, plus the imperfections of a real robot.
 
-While sector j is excited the robot moves along γ_j = α + (360°/m)(j − 1), at a speed
-proportional to the amplitude above a threshold, shaped by the resonance of the plate
-(off-resonance frequencies move it slower), normalised to the sector's speed at the
-reference excitation (40 V, 25 kHz). Optional seeded noise per segment: speed scatter,
-direction scatter and slip.
+The law is the one the calibration assumes; what is added here is seeded noise per segment
+(speed scatter, direction scatter, slip), so that an emulated robot can stray as a real one does.
+Pure: numbers in, velocities out.
 """
 
 from __future__ import annotations
@@ -14,6 +12,7 @@ import random
 from dataclasses import dataclass, field
 
 from piezod.errors import InputError
+from piezod.physics import MotionLaw
 
 
 @dataclass(frozen=True)
@@ -32,6 +31,7 @@ class MotionConfig:
     slip_um: float = 0.0  # standard deviation of a random displacement per segment
     seed: int = 0
     speeds: tuple[float, ...] = field(init=False)
+    law: MotionLaw = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         speeds = tuple(float(v) for v in self.speed_um_s)
@@ -47,9 +47,22 @@ class MotionConfig:
         if self.quality_factor <= 0 or self.resonance_hz <= 0:
             raise InputError("resonance_hz and quality_factor must be > 0", field="quality_factor")
         object.__setattr__(self, "speeds", speeds)
+        law = MotionLaw(self.sectors, self.alpha_deg, speeds, self.reference_amplitude_v, self.reference_frequency_hz,
+                        self.resonance_hz, self.quality_factor, self.threshold_v)  # fmt: skip
+        object.__setattr__(self, "law", law)
+
+    @classmethod
+    def exactly(cls, law: MotionLaw, **noise: float) -> MotionConfig:
+        """A robot that moves by ``law`` (plus ``noise``: speed_scatter, direction_scatter_deg, slip_um, seed)."""
+        return cls(
+            sectors=law.sectors, alpha_deg=law.alpha_deg, speed_um_s=law.speeds_um_s,
+            reference_amplitude_v=law.reference_amplitude_v, reference_frequency_hz=law.reference_frequency_hz,
+            resonance_hz=law.resonance_hz, quality_factor=law.quality_factor, threshold_v=law.threshold_v,
+            **noise,  # type: ignore[arg-type]
+        )  # fmt: skip
 
     def direction_deg(self, sector: int) -> float:
-        return self.alpha_deg + 360.0 / self.sectors * (sector - 1)
+        return self.law.direction_deg(sector)
 
 
 class MotionModel:
@@ -57,25 +70,9 @@ class MotionModel:
         self.config = config
         self._rng = random.Random(config.seed)
 
-    def _resonance(self, frequency_hz: float) -> float:
-        # the amplitude response of a second-order resonator, 1 at resonance
-        if frequency_hz <= 0:
-            return 0.0
-        c = self.config
-        ratio = frequency_hz / c.resonance_hz
-        return 1.0 / math.sqrt(1.0 + c.quality_factor**2 * (ratio - 1.0 / ratio) ** 2)
-
     def speed_um_s(self, sector: int, amplitude_v: float, frequency_hz: float) -> float:
         """The noise-free speed of ``sector`` at this excitation."""
-        c = self.config
-        if not 1 <= sector <= c.sectors or amplitude_v < c.threshold_v:
-            return 0.0
-        return (
-            c.speeds[sector - 1]
-            * (amplitude_v / c.reference_amplitude_v)
-            * self._resonance(frequency_hz)
-            / self._resonance(c.reference_frequency_hz)
-        )
+        return self.config.law.speed_um_s(sector, amplitude_v, frequency_hz)
 
     def segment_motion(
         self, sector: int, amplitude_v: float, frequency_hz: float

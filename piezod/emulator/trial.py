@@ -8,6 +8,7 @@ plan's segments to an emulated board and returns the true path it drove. It serv
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,18 +36,10 @@ class Trial:
     short_legs: tuple[ShortLeg, ...]
 
 
-def motion_for(calibration: Calibration) -> MotionConfig:
-    """A noise-free robot that moves exactly as the calibration says."""
-    return MotionConfig(
-        sectors=calibration.sectors,
-        alpha_deg=calibration.alpha_deg,
-        speed_um_s=calibration.speeds,
-        reference_amplitude_v=calibration.reference_amplitude_v,
-        reference_frequency_hz=calibration.reference_frequency_hz,
-        resonance_hz=calibration.resonance_hz,
-        quality_factor=calibration.quality_factor,
-        threshold_v=min(5.0, calibration.amplitude_v / 2),
-    )
+def motion_for(calibration: Calibration, **noise: float) -> MotionConfig:
+    """A robot that moves as the calibration says (and, with ``noise``, strays as a real one does)."""
+    threshold_v = min(5.0, calibration.amplitude_v / 2)  # well below the excitation the calibration uses
+    return MotionConfig.exactly(dataclasses.replace(calibration.law, threshold_v=threshold_v), **noise)
 
 
 async def run_trial(

@@ -22,9 +22,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from firmware_protocol import BoardState, FaultCode
-from piezod.emulator.board import Emulator
+from piezod.daemon.events import EventBus
+from piezod.daemon.workers import ChildPool
 from piezod.errors import (
     BoardError,
     InputError,
@@ -35,11 +37,11 @@ from piezod.errors import (
     PiezodError,
     StoreError,
 )
-from piezod.events import EventBus
-from piezod.jobs.model import Job, JobEvent, JobRequest, JobState, Progress
+from piezod.jobs.model import Job, JobEvent, JobRequest, Progress
 from piezod.jobs.prepare import check_curve, plan_job
+from piezod.jobs.states import JobState
 from piezod.jobs.store import JobStore
-from piezod.offload import ChildPool
+from piezod.jobs.views import JobView, RobotView
 from piezod.planning.plan import Plan, PlanStatus
 from piezod.segments import Calibration, plan_segments
 from piezod.streaming import Outcome, Robot, StreamResult
@@ -54,10 +56,15 @@ Clock = Callable[[], float]
 
 @dataclass
 class RobotSlot:
-    """A robot as the manager sees it: its streamer, its emulator if emulated, its queue's wake-up."""
+    """A robot as the manager sees it: its streamer, its queue's wake-up, and what runs before each of its jobs.
+
+    ``before_job(start_um)`` is the daemon's: for an emulated robot it puts the robot down at the
+    plan's start, as a person would put a real one.
+    """
 
     robot: Robot
-    emulator: Emulator | None = None
+    emulated: bool = False
+    before_job: Callable[[tuple[float, float]], None] | None = None
     wakeup: asyncio.Event = field(default_factory=asyncio.Event)
     current: int | None = None  # the job it is working on
     worker: asyncio.Task[None] | None = None
@@ -201,6 +208,43 @@ class JobManager:
     def get(self, job_id: int) -> Job:
         return self.store.get(job_id)
 
+    def view(self, job_id: int) -> JobView:
+        """A job as it stands now (JobNotFoundError if there is none)."""
+        job = self.store.get(job_id)
+        started, finished = self.store.timings([job_id]).get(job_id, (None, None))
+        return self._view(job, started, finished)
+
+    def views(
+        self,
+        *,
+        robot: str | None = None,
+        states: Iterable[JobState] | None = None,
+        since: float | None = None,
+        until: float | None = None,
+        limit: int = 100,
+        offset: int = 0,
+    ) -> tuple[list[JobView], int]:
+        """A page of jobs, newest first, and how many match in all."""
+        jobs = self.history(robot=robot, states=states, since=since, until=until, limit=limit, offset=offset)
+        total = self.store.count_jobs(robot=robot, states=states, since=since, until=until)
+        timings = self.store.timings([job.id for job in jobs])
+        return [self._view(job, *timings.get(job.id, (None, None))) for job in jobs], total
+
+    def _view(self, job: Job, started_at: float | None, finished_at: float | None) -> JobView:
+        live = self.live.get(job.id)
+        if live is None or job.state.is_finished:
+            return JobView(job, started_at, finished_at)
+        fraction = live.planning_fraction if job.state is JobState.PLANNING else None
+        return JobView(job, started_at, finished_at, live.progress, fraction)
+
+    def robot_view(self, name: str) -> RobotView:
+        """A robot and what the manager does with it (JobNotFoundError for an unknown name)."""
+        slot = self._slot(name)
+        return RobotView(slot.robot, slot.emulated, slot.current)
+
+    def robot_views(self) -> list[RobotView]:
+        return [self.robot_view(name) for name in self.slots]
+
     def events(self, job_id: int) -> list[JobEvent]:
         self.store.get(job_id)
         return self.store.events(job_id)
@@ -260,6 +304,10 @@ class JobManager:
         slot = self._slot(robot)
         await slot.robot.clear_fault()
         slot.wakeup.set()
+
+    def trace_of(self, job_id: int) -> NDArray[np.float64]:
+        """The executed path stored so far: dead reckoning from the board's executed count (estimated)."""
+        return self.store.load_trace(job_id)
 
     def plan_of(self, job_id: int) -> Plan | None:
         live = self.live.get(job_id)
@@ -360,8 +408,8 @@ class JobManager:
         if live.cancel_requested:
             self._transition(job.id, JobState.CANCELLED, "cancelled by the user before it started")
             return
-        if slot.emulator is not None:
-            slot.emulator.place(plan.start_point)  # an emulated robot is put at the start, as a person would
+        if slot.before_job is not None:
+            slot.before_job(plan.start_point)
         recorder = _ProgressRecorder(self, job.id, summary["segments"], live)
         store.append_trace(job.id, np.array([plan.start_point]))
         specs = plan_segments(plan, calibration)

@@ -1,65 +1,24 @@
-"""What a job is: the request a user submits, its states and the transitions between them.
+"""What a job is: the request a user submits, and the record of how it went.
 
-    queued → planning → ready → running ⇄ paused → completed | cancelled | estopped | failed | interrupted
-
-(and from any unfinished state to cancelled, failed or interrupted; planning and ready go back
-to queued when a restart catches them). A job is queued when accepted, planned when its
-robot's turn comes, streamed while running. Every transition is recorded with its time and
-reason. The request is validated here (pydantic) so that a bad one is refused before it is
-accepted.
+A job is queued when accepted, planned when its robot's turn comes, streamed while running
+(its states: ``piezod.jobs.states``). Every transition is recorded with its time and reason.
+The request is validated here (pydantic) so that a bad one is refused before it is accepted.
 """
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass, field
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from firmware_protocol import MAX_AMPLITUDE_V, MAX_FREQUENCY_HZ
-from piezod.errors import JobStateError
+from piezod.jobs.states import JobState
 from piezod.planning.curves import Curve, FunctionCurve, ParametricCurve, PolylineCurve
+from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
 
 MAX_EXPRESSION_CHARS = 500
 MAX_WAYPOINTS = 100_000
-
-
-class JobState(enum.StrEnum):
-    QUEUED = "queued"
-    PLANNING = "planning"
-    READY = "ready"
-    RUNNING = "running"
-    PAUSED = "paused"
-    COMPLETED = "completed"
-    CANCELLED = "cancelled"
-    ESTOPPED = "estopped"
-    FAILED = "failed"
-    INTERRUPTED = "interrupted"
-
-    @property
-    def is_finished(self) -> bool:
-        return self in FINISHED
-
-
-FINISHED = frozenset({JobState.COMPLETED, JobState.CANCELLED, JobState.ESTOPPED, JobState.FAILED, JobState.INTERRUPTED})
-_ENDINGS = frozenset({JobState.CANCELLED, JobState.FAILED, JobState.INTERRUPTED})
-
-#: which states each state may move to
-TRANSITIONS: dict[JobState, frozenset[JobState]] = {
-    JobState.QUEUED: frozenset({JobState.PLANNING}) | _ENDINGS,
-    JobState.PLANNING: frozenset({JobState.READY, JobState.QUEUED}) | _ENDINGS,  # back to queued after a restart
-    JobState.READY: frozenset({JobState.RUNNING, JobState.QUEUED, JobState.ESTOPPED}) | _ENDINGS,
-    JobState.RUNNING: frozenset({JobState.PAUSED, JobState.COMPLETED, JobState.ESTOPPED}) | _ENDINGS,
-    JobState.PAUSED: frozenset({JobState.RUNNING, JobState.COMPLETED, JobState.ESTOPPED}) | _ENDINGS,
-    **{state: frozenset() for state in FINISHED},
-}
-
-
-def check_transition(job_id: int, old: JobState, new: JobState) -> None:
-    """Raises JobStateError unless ``old → new`` is a transition of the state machine."""
-    if new not in TRANSITIONS[old]:
-        raise JobStateError(f"job {job_id} is {old}: it cannot become {new}")
 
 
 # --- the request -------------------------------------------------------------------------------------
@@ -129,7 +88,7 @@ class JobRequest(_Body):
     step_um: float | None = Field(default=None, gt=0, le=1e6, description="look-ahead s ≥ ε (default ε)")
     start: Literal["lower", "upper", "curve"] | Point = "lower"
     alpha_deg: float | None = Field(default=None, ge=-3600, le=3600)
-    sectors: int | None = Field(default=None, ge=2, le=12)
+    sectors: int | None = Field(default=None, ge=MIN_SECTORS, le=MAX_SECTORS)
     amplitude_v: float | None = Field(default=None, gt=0, le=MAX_AMPLITUDE_V, description="default: the robot's")
     frequency_hz: int | None = Field(default=None, ge=1, le=MAX_FREQUENCY_HZ, description="default: the robot's")
     name: str | None = Field(default=None, max_length=200, description="a label for people")

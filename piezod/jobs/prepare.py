@@ -1,6 +1,6 @@
 """A job's curve checks and its plan: pure functions of the request and the calibration.
 
-They run in worker processes (``piezod.offload``) as well as in the daemon, so they take and
+They run in worker processes (``piezod.daemon.workers``) as well as in the daemon, so they take and
 return plain, picklable data and touch nothing else.
 """
 

@@ -24,7 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from piezod.errors import JobNotFoundError, PlanningError, StoreError
-from piezod.jobs.model import Job, JobEvent, JobRequest, JobState, Progress, check_transition
+from piezod.jobs.model import Job, JobEvent, JobRequest, Progress
+from piezod.jobs.states import FINISHED, JobState, check_transition
 from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule
 
 #: the schema this code writes, kept in ``PRAGMA user_version``; bump it with a migration
@@ -308,6 +309,21 @@ class JobStore:
             _require_job(conn, job_id)
             rows = conn.execute("SELECT at, state, reason FROM events WHERE job_id = ? ORDER BY id", (job_id,))
             return [JobEvent(job_id, float(r["at"]), JobState(r["state"]), str(r["reason"])) for r in rows]
+
+    def timings(self, job_ids: Iterable[int]) -> dict[int, tuple[float | None, float | None]]:
+        """When each job first started running and when it finished (None where it has not), in one query."""
+        ids = list(job_ids)
+        if not ids:
+            return {}
+        finished = [s.value for s in FINISHED]
+        marks = ", ".join("?" * len(finished))
+        sql = (
+            f"SELECT job_id, MIN(CASE WHEN state = ? THEN at END), MAX(CASE WHEN state IN ({marks}) THEN at END)"
+            f" FROM events WHERE job_id IN ({', '.join('?' * len(ids))}) GROUP BY job_id"
+        )
+        with self._read("reading the timings of jobs") as conn:
+            rows = conn.execute(sql, (JobState.RUNNING.value, *finished, *ids)).fetchall()
+        return {int(r[0]): (r[1], r[2]) for r in rows}
 
     def recover(self, at: float) -> list[Job]:
         """At daemon start: running or paused jobs were cut off (interrupted); planning or ready ones are requeued."""

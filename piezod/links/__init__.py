@@ -19,7 +19,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from piezod.errors import InputError
-from piezod.links.base import FaultConfig, Link, LinkStats, Received, TrafficRecorder, WireModel
+from piezod.links.base import Link, LinkStats, Received
+from piezod.links.faults import FaultConfig
+from piezod.links.recorder import TrafficRecorder
+from piezod.links.wire import WireModel
 
 TRANSPORTS: dict[str, tuple[str, str]] = {
     "loopback": ("piezod.links.loopback", "LoopbackLink"),

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from piezod.errors import PlanningError
+from piezod.planning.sectors import sector_angles_deg
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -69,8 +70,7 @@ class PlanSettings:
     start: str  # "lower", "upper", "curve" or "x,y"
 
     def sector_angles_deg(self) -> tuple[float, ...]:
-        # eq. (4)-(5): γ_j = α + (360°/m)(j − 1)
-        return tuple((self.alpha_deg + 360.0 / self.sectors * j) % 360.0 for j in range(self.sectors))
+        return sector_angles_deg(self.alpha_deg, self.sectors)
 
 
 @dataclass(frozen=True, eq=False)

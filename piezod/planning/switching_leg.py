@@ -27,11 +27,11 @@ from scipy.optimize import minimize_scalar
 from piezod.errors import ParameterError
 from piezod.planning.curves import Curve, CurveSamples, sample_curve
 from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule, direction_sign
+from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
 from piezod.validation import finite_number
 
 FloatArray = NDArray[np.float64]
 
-MIN_SECTORS, MAX_SECTORS = 2, 12
 #: a ray must point into the tube by more than this cosine to be a candidate
 INWARD_TOLERANCE = 1e-9
 #: exits closer than this fraction of ε are the zero-length root at the start

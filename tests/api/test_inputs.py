@@ -12,9 +12,9 @@ from typing import Any
 import httpx
 import pytest
 
-from piezod.api import create_app
-from piezod.config import parse_config
-from piezod.daemon import Daemon
+from piezod.api.app import create_app
+from piezod.daemon.config import parse_config
+from piezod.daemon.daemon import Daemon
 
 KEY = "k" * 32
 SINE = {"kind": "function", "expr": "sin(x)", "x_start": -math.pi, "x_end": math.pi}

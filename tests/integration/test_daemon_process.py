@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from piezod.jobs.model import Job, JobRequest, JobState
+from piezod.jobs.model import Job, JobRequest
+from piezod.jobs.states import JobState
 from piezod.jobs.store import JobStore
 from piezod.planning.plan import Plan
 from piezod.planning.switching_leg import plan_switching_legs

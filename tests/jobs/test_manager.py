@@ -14,10 +14,11 @@ from typing import Any
 import pytest
 
 from firmware_protocol import BoardState
-from piezod.config import parse_config
-from piezod.daemon import Daemon
+from piezod.daemon.config import parse_config
+from piezod.daemon.daemon import Daemon
 from piezod.errors import CurveError, ExpressionError, JobNotFoundError, JobStateError, ParameterError
-from piezod.jobs.model import Job, JobRequest, JobState, Progress
+from piezod.jobs.model import Job, JobRequest, Progress
+from piezod.jobs.states import JobState
 from piezod.jobs.store import JobStore
 
 SINE = {"kind": "function", "expr": "sin(x)", "x_start": -3 * math.pi, "x_end": 3 * math.pi}

@@ -16,7 +16,8 @@ import pytest
 
 import piezod.jobs.store as store_module
 from piezod.errors import JobNotFoundError, JobStateError, StoreError
-from piezod.jobs.model import FunctionCurveSpec, JobEvent, JobRequest, JobState, PolylineCurveSpec, Progress
+from piezod.jobs.model import FunctionCurveSpec, JobEvent, JobRequest, PolylineCurveSpec, Progress
+from piezod.jobs.states import JobState
 from piezod.jobs.store import SCHEMA_VERSION, JobStore
 from piezod.planning.curves import FunctionCurve
 from piezod.planning.plan import Plan, PlanStatus

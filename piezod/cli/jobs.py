@@ -13,22 +13,30 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO, cast
 
-from piezod.cli import UsageError, _require, add_curve_arguments, read_points, start_from_arg
+from piezod.cli.common import UsageError, add_curve_arguments, read_points, require, start_from_arg
+from piezod.cli.display import (
+    JobDisplay,
+    format_job,
+    format_jobs,
+    format_status,
+    format_summary,
+    state_line,
+)
 from piezod.errors import ClientError
+from piezod.jobs.states import FINISHED, JobState
 
 if TYPE_CHECKING:
-    from piezod.client import HealthOut, JobOut, PiezodClient, ProgressOut, RobotOut, SseEvent
+    from piezod.client import JobOut, PiezodClient, SseEvent
 
 DEFAULT_URL = "http://127.0.0.1:8780"
-#: the job states after which nothing more happens (piezod.jobs.model.FINISHED, without importing the daemon)
-FINISHED_STATES = frozenset({"completed", "cancelled", "estopped", "failed", "interrupted"})
+#: the job states after which nothing more happens
+FINISHED_STATES = frozenset(str(state) for state in FINISHED)
 #: every job state, in the order a job goes through them
-JOB_STATES = ("queued", "planning", "ready", "running", "paused", "completed", "cancelled", "estopped", "failed",
-              "interrupted")  # fmt: skip
+JOB_STATES = tuple(str(state) for state in JobState)
 POLL_INTERVAL_S = 0.5
 ESTOP_TIMEOUT_S = 5.0  # an ESTOP that does not arrive quickly has failed: say so rather than wait
 EXIT_DETACHED = 130  # interrupted by Ctrl-C (the job itself carries on)
@@ -84,136 +92,6 @@ def _print_json(document: object) -> None:
     print(json.dumps(document, indent=1, ensure_ascii=False))
 
 
-# --- formatting ------------------------------------------------------------------------------------------------
-
-
-def _point(p: Sequence[float] | None, digits: int = 3) -> str:
-    return f"({p[0]:.{digits}f}, {p[1]:.{digits}f})" if p is not None else "-"
-
-
-def _seconds(s: float | None) -> str:
-    if s is None:
-        return "-"
-    if s < 60:
-        return f"{s:.2f} s" if s < 10 else f"{s:.1f} s"
-    minutes, rest = divmod(round(s), 60)
-    return f"{minutes // 60}:{minutes % 60:02d}:{rest:02d}" if minutes >= 60 else f"{minutes}:{rest:02d} min"
-
-
-def _local(t: float | None) -> str:
-    return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t)) if t is not None else "-"
-
-
-def _clip(text: str, width: int) -> str:
-    return text if len(text) <= width else text[: width - 1] + "…"
-
-
-def _done_total(progress: ProgressOut) -> str:
-    total = progress["segments_total"]
-    return f"{progress['segments_done']}/{total if total is not None else '?'}"
-
-
-def format_summary(job: JobOut) -> str:
-    """The final lines for a followed job: how it ended, how far it got, where the robot is, how long it took."""
-    p, t = job["progress"], job["timings"]
-    ran = f"ran {_seconds(t['running_s'])}" if t["started_at"] is not None else "never ran"
-    if t["estimated_duration_s"] is not None:
-        ran += f" (estimated {_seconds(t['estimated_duration_s'])})"
-    return (
-        f"job {job['id']} {job['state']}: {job['reason']}\n"
-        f"segments {_done_total(p)} executed ({p['segments_sent']} sent), "
-        f"final position {_point(p['position_um'])} µm, {ran}"
-    )
-
-
-def _state_line(job: JobOut) -> str:
-    return f"job {job['id']}: {job['state']}: {job['reason']}"
-
-
-class JobDisplay:
-    """The followed job on stderr: one line redrawn in place on a terminal, otherwise a line per state change."""
-
-    def __init__(self, stream: TextIO, *, is_tty: bool | None = None, interval_s: float = 0.1) -> None:
-        self.stream = stream
-        self.is_tty = stream.isatty() if is_tty is None else is_tty
-        self.interval_s = interval_s
-        self._state: str | None = None
-        self._drawn_at = -1e9
-        self._shown = False
-
-    def update(self, job: JobOut) -> None:
-        changed = job["state"] != self._state
-        self._state = job["state"]
-        if not self.is_tty:
-            if changed:
-                self._write(_state_line(job) + "\n")
-            return
-        now = time.monotonic()
-        if changed or now - self._drawn_at >= self.interval_s:
-            self._drawn_at = now
-            width = _columns(self.stream) - 1
-            self._write("\r" + _clip(progress_line(job), width) + "\x1b[K")
-            self._shown = True
-
-    def note(self, text: str) -> None:
-        """A line of its own; on a terminal, the progress line is drawn again below it at the next update."""
-        self.clear()
-        self._write(text + "\n")
-
-    def clear(self) -> None:
-        if self._shown:
-            self._write("\r\x1b[K")
-            self._shown = False
-            self._drawn_at = -1e9
-
-    def _write(self, text: str) -> None:
-        self.stream.write(text)
-        self.stream.flush()
-
-
-def _columns(stream: TextIO) -> int:
-    """The terminal's width where the line is drawn (shutil asks stdout's, which may be a file)."""
-    try:
-        return os.get_terminal_size(stream.fileno()).columns or 100
-    except (OSError, ValueError):
-        return 100
-
-
-def progress_line(job: JobOut, width: int = 20) -> str:
-    """'job 7 running [#####...] 1234/4583 26.9%  leg 1234  at (-12.300, 0.400) µm  ETA 4.9 s'."""
-    p, t, state = job["progress"], job["timings"], job["state"]
-    head = f"job {job['id']} {state}"
-    if state == "planning":
-        fraction = p["planning_fraction"]
-        return head + (f" {100 * fraction:5.1f}% of the curve" if fraction is not None else "")
-    if state == "queued":
-        return f"{head}: {job['reason']}"
-    total, done = p["segments_total"], p["segments_done"]
-    if not total:
-        return f"{head}: {job['reason']}"
-    fraction = min(done / total, 1.0)
-    filled = round(width * fraction)
-    line = (
-        f"{head} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {100 * fraction:5.1f}%"
-        f"  leg {p['leg']}  at {_point(p['position_um'])} µm"
-    )
-    eta = _eta_s(done, total, t["estimated_duration_s"], t["running_s"])
-    if eta is not None and state == "running":
-        line += f"  ETA {_seconds(eta)}"
-    return line
-
-
-def _eta_s(done: int, total: int, estimated_s: float | None, running_s: float | None) -> float | None:
-    """What is left of the plan's estimated duration, by segments executed (pauses do not spoil it), else by rate."""
-    if done >= total:
-        return 0.0
-    if estimated_s is not None:
-        return estimated_s * (total - done) / total
-    if running_s is not None and done > 0:
-        return running_s * (total - done) / done
-    return None
-
-
 # --- piezod submit ------------------------------------------------------------------------------------------
 
 
@@ -258,10 +136,10 @@ def curve_body_from_args(args: argparse.Namespace) -> dict[str, Any]:
     if len(given) != 1:
         raise UsageError("give a job file, or exactly one curve: --expr, --x-expr with --y-expr, or --points")
     if args.expr is not None:
-        _require(args, ("x_start", "x_end"), "--expr")
+        require(args, ("x_start", "x_end"), "--expr")
         return {"kind": "function", "expr": args.expr, "x_start": args.x_start, "x_end": args.x_end}
     if given == ["x_expr"]:
-        _require(args, ("x_expr", "y_expr", "t_start", "t_end"), "a parametric curve")
+        require(args, ("x_expr", "y_expr", "t_start", "t_end"), "a parametric curve")
         return {"kind": "parametric", "x": args.x_expr, "y": args.y_expr, "t_start": args.t_start, "t_end": args.t_end}
     return {"kind": "polyline", "points": read_points(args.points)}
 
@@ -463,34 +341,6 @@ def interrupted(client: PiezodClient, job_id: int, stdin: TextIO, stderr: TextIO
 # --- piezod jobs, piezod job ---------------------------------------------------------------------------------
 
 
-def format_jobs(jobs: Iterable[JobOut], total: int) -> str:
-    rows = [
-        (
-            str(j["id"]),
-            j["robot"],
-            j["state"],
-            _done_total(j["progress"]),
-            _local(j["timings"]["created_at"]),
-            _clip(j["reason"], 60),
-        )
-        for j in jobs
-    ]
-    if not rows:
-        return "no jobs" if total == 0 else f"no jobs on this page ({total} in all)"
-    header = ("id", "robot", "state", "done", "created", "reason")
-    widths = [max(len(r[i]) for r in (header, *rows)) for i in range(len(header))]
-    right = {0, 3}
-    lines = [
-        "  ".join(
-            cell.rjust(w) if i in right else cell.ljust(w) for i, (cell, w) in enumerate(zip(r, widths, strict=True))
-        ).rstrip()
-        for r in (header, *rows)
-    ]
-    if total > len(rows):
-        lines.append(f"({len(rows)} of {total} jobs; --limit to see more)")
-    return "\n".join(lines)
-
-
 @_explained
 def command_jobs(args: argparse.Namespace) -> int:
     with connect(args) as client:
@@ -500,54 +350,6 @@ def command_jobs(args: argparse.Namespace) -> int:
     else:
         print(format_jobs(listing["jobs"], listing["total"]))
     return 0
-
-
-def describe_curve(curve: dict[str, Any]) -> str:
-    kind = curve.get("kind")
-    if kind == "function":
-        return f"y = {curve['expr']}, x from {curve['x_start']:g} to {curve['x_end']:g}"
-    if kind == "parametric":
-        return f"x = {curve['x']}, y = {curve['y']}, t from {curve['t_start']:g} to {curve['t_end']:g}"
-    points = curve.get("points") or []
-    return f"{len(points)} waypoints, from {_point(points[0])} to {_point(points[-1])}" if points else "waypoints"
-
-
-def format_job(job: JobOut) -> str:
-    p, t, r = job["progress"], job["timings"], job["request"]
-    name = f" ({job['name']})" if job["name"] else ""
-    settings = [f"ε {r.get('epsilon_um', 0.1):g} µm", f"start {r.get('start', 'lower')}"]
-    settings += [f"{label} {r[key]:g}" for key, label in _SETTINGS if r.get(key) is not None]
-    lines = [
-        f"job {job['id']}{name} on {job['robot']}: {job['state']}",
-        f"reason:    {job['reason']}",
-        f"curve:     {describe_curve(r.get('curve', {}))} µm",
-        f"settings:  {', '.join(settings)}",
-        f"progress:  {_done_total(p)} segments executed ({p['segments_sent']} sent, {p['segments_acked']} acknowledged)"
-        f", leg {p['leg']}, at {_point(p['position_um'])} µm",
-        f"created:   {_local(t['created_at'])}, started {_local(t['started_at'])}, finished {_local(t['finished_at'])}",
-        f"duration:  {_seconds(t['running_s'])} running (estimated {_seconds(t['estimated_duration_s'])})",
-    ]
-    plan = job["plan"]
-    if plan:
-        lines.append(
-            f"plan:      {plan.get('status')}: {plan.get('reason')}; n = {plan.get('switching_points')} legs, "
-            f"{plan.get('length_um', 0):.6g} µm, {plan.get('segments')} segments, "
-            f"from {_point(plan.get('start_um'))} to {_point(plan.get('expected_end_um'))} µm"
-        )
-        if plan.get("short_leg_count"):
-            lines.append(f"warning:   {plan['short_leg_count']} legs are shorter than the shortest segment")
-    else:
-        lines.append("plan:      not planned yet")
-    return "\n".join(lines)
-
-
-_SETTINGS = (
-    ("step_um", "s"),
-    ("alpha_deg", "α"),
-    ("sectors", "m"),
-    ("amplitude_v", "amplitude V"),
-    ("frequency_hz", "frequency Hz"),
-)
 
 
 @_explained
@@ -570,46 +372,6 @@ def command_job(args: argparse.Namespace) -> int:
 
 
 # --- piezod status -----------------------------------------------------------------------------------------
-
-
-def format_status(url: str, health: HealthOut, robots: Sequence[RobotOut]) -> str:
-    status = health["status"]
-    lines = [f"piezod {health['version']} at {url}: {status if status == 'ok' else status.upper()}"]
-    if health["database"] != "ok":
-        lines.append(f"database: {health['database']}")
-    header = ("robot", "link", "connected", "board", "estopped", "queue", "position µm", "job", "tx/rx", "retx", "rtt")
-    rows = []
-    for r in robots:
-        s = r["link_stats"]
-        rows.append(
-            (
-                r["name"],
-                r["link"],
-                "yes" if r["connected"] else "NO",
-                r["board_state"] or "-",
-                "YES" if r["estopped"] else "no",
-                "-" if r["queue_depth"] is None else str(r["queue_depth"]),
-                _point(r["position_um"]),
-                "-" if r["current_job"] is None else str(r["current_job"]),
-                f"{s['frames_sent']}/{s['frames_received']}",
-                str(s["retransmissions"]),
-                "-" if s["rtt_ms"] is None else f"{s['rtt_ms']:.1f} ms",
-            )
-        )
-    widths = [max(len(row[i]) for row in (header, *rows)) for i in range(len(header))]
-    lines.extend("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip() for row in (header, *rows))
-    for r in robots:
-        s = r["link_stats"]
-        errors = {"timeouts": s["timeouts"], "NACKs": s["nacks"], "CRC errors": s["crc_errors"]}
-        errors |= {"decode errors": s["decode_errors"], "reconnects": s["reconnects"]}
-        counted = ", ".join(f"{n} {name}" for name, n in errors.items() if n)
-        if r["problem"] or counted:
-            lines.append(f"{r['name']}: {'; '.join(x for x in (r['problem'], counted) if x)}")
-        if r["estopped"]:
-            lines.append(f"{r['name']}: estopped; `piezod clear-fault {r['name']}` releases it")
-    if not robots:
-        lines.append("no robots")
-    return "\n".join(lines)
 
 
 @_explained
@@ -659,7 +421,7 @@ def _job_action(action: str) -> Handler:
         if args.json:
             _print_json(job)
         else:
-            print(_state_line(job))
+            print(state_line(job))
         return 0
 
     return run
@@ -683,7 +445,7 @@ def command_clear_fault(args: argparse.Namespace) -> int:
 # --- registration --------------------------------------------------------------------------------------------
 
 
-def add_client_commands(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def register(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """The client's subcommands, each with --url, --api-key and --json."""
     common = argparse.ArgumentParser(add_help=False)
     connection = common.add_argument_group("daemon")

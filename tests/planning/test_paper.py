@@ -4,10 +4,18 @@ from __future__ import annotations
 
 import pytest
 
-from piezod.paper import PUBLISHED_TABLE1, TABLE1_CASES, describe_trends, fig5_grid, format_fig5, format_table1, table1
+from piezod.planning.paper import (
+    PUBLISHED_TABLE1,
+    TABLE1_CASES,
+    describe_trends,
+    fig5_grid,
+    format_fig5,
+    format_table1,
+    table1,
+)
 from piezod.planning.switching_leg import plan_switching_legs
 
-from .planning.checks import assert_valid_plan
+from .checks import assert_valid_plan
 
 
 def test_table1_matches_the_published_table() -> None:

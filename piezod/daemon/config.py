@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from piezod.errors import ConfigError, InputError
 from piezod.links import LinkSpec
+from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
 from piezod.segments import Calibration
 
 DEFAULT_STATE_DIR = Path("~/.local/state/piezod")
@@ -45,7 +46,7 @@ class _Strict(BaseModel):
 class CalibrationConfig(_Strict):
     """How the robot moves; see piezod.segments.Calibration."""
 
-    sectors: int = Field(default=3, ge=2, le=12)
+    sectors: int = Field(default=3, ge=MIN_SECTORS, le=MAX_SECTORS)
     alpha_deg: float = 0.0
     speed_um_s: float | list[float] = 200.0
     reference_amplitude_v: float = Field(default=40.0, gt=0)

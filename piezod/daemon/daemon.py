@@ -16,16 +16,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from firmware_protocol import BoardConfig
-from piezod.config import PiezodConfig, RobotConfig
+from piezod.daemon.config import PiezodConfig, RobotConfig
+from piezod.daemon.workers import ChildPool
 from piezod.emulator.board import Emulator, EmulatorConfig
-from piezod.emulator.motion import MotionConfig
+from piezod.emulator.trial import motion_for
 from piezod.errors import ConfigError, InputError
 from piezod.jobs.manager import PLANNER_MODULES, JobManager, RobotSlot
 from piezod.jobs.store import JobStore
 from piezod.links import WireModel, create_link
 from piezod.links.base import Link
 from piezod.links.loopback import LoopbackLink
-from piezod.offload import ChildPool
 from piezod.segments import Calibration
 from piezod.streaming import Port, Robot, StreamConfig
 
@@ -53,7 +53,9 @@ class Daemon:
             port = self._port(robot_config)
             robot = Robot(robot_config.name, port, robot_config.node_id, calibration, self.stream_config)
             self.robots[robot.name] = robot
-            slots[robot.name] = RobotSlot(robot, self.emulators.get(robot.name))
+            emulator = self.emulators.get(robot.name)
+            before_job = emulator.place if emulator is not None else None
+            slots[robot.name] = RobotSlot(robot, emulated=emulator is not None, before_job=before_job)
         settings = self.config.daemon
         planners = ChildPool(settings.planner_processes or os.cpu_count() or 1, preload=PLANNER_MODULES)
         self.manager = JobManager(self.store, slots, max_plan_legs=settings.max_plan_legs, planners=planners)
@@ -88,15 +90,8 @@ class Daemon:
 
     def _emulate(self, robot: RobotConfig, link: Link) -> None:
         c, e = robot.calibration, robot.emulator
-        motion = MotionConfig(
-            sectors=c.sectors,
-            alpha_deg=c.alpha_deg,
-            speed_um_s=tuple(c.speed_um_s) if isinstance(c.speed_um_s, list) else (c.speed_um_s,),
-            reference_amplitude_v=c.reference_amplitude_v,
-            reference_frequency_hz=c.reference_frequency_hz,
-            resonance_hz=c.resonance_hz,
-            quality_factor=c.quality_factor,
-            threshold_v=min(5.0, c.amplitude_v / 2),
+        motion = motion_for(
+            _calibration(robot),
             speed_scatter=e.speed_scatter,
             direction_scatter_deg=e.direction_scatter_deg,
             slip_um=e.slip_um,

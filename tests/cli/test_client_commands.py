@@ -24,12 +24,13 @@ from typing import Any
 
 import pytest
 
-from piezod import client_cli
 from piezod.cli import UsageError, build_parser, main
+from piezod.cli import display as client_display
+from piezod.cli import jobs as client_cli
+from piezod.cli.jobs import FINISHED_STATES, JOB_STATES, api_key_from, job_body_from_args
 from piezod.client import PiezodClient, SseDecoder, SseEvent
-from piezod.client_cli import FINISHED_STATES, JOB_STATES, api_key_from, job_body_from_args
 from piezod.errors import ClientError
-from piezod.jobs.model import FINISHED, JobState
+from piezod.jobs.states import FINISHED, JobState
 
 ROBOT = "emulated"
 SHORT = ["--expr", "sin(x)", "--x-start", "-3.14159", "--x-end", "3.14159", "--epsilon", "0.1"]
@@ -521,7 +522,7 @@ def test_follow_polls_once_the_event_stream_breaks(monkeypatch: pytest.MonkeyPat
 
     client = ScriptedClient(a_job("running", 10), a_job("running", 60), a_job("completed", 100))
     shown = io.StringIO()
-    display = client_cli.JobDisplay(shown, is_tty=False)
+    display = client_display.JobDisplay(shown, is_tty=False)
     final = client_cli.follow(client, a_job("queued"), stream(), display)  # type: ignore[arg-type]
     assert final["state"] == "completed" and client.calls == 3
     assert shown.getvalue().splitlines() == [
@@ -538,18 +539,18 @@ def test_follow_ends_with_the_finished_event() -> None:
         SseEvent("job", json.dumps({"type": "job", "job": 1, "state": "estopped", "reason": "ESTOP"})),
     ]
     client = ScriptedClient(a_job("estopped", 30))
-    display = client_cli.JobDisplay(io.StringIO(), is_tty=False)
+    display = client_display.JobDisplay(io.StringIO(), is_tty=False)
     final = client_cli.follow(client, a_job("running", 20), iter(events), display)  # type: ignore[arg-type]
     assert final["state"] == "estopped" and client.calls == 1
-    assert client_cli.format_summary(final).startswith("job 1 estopped: it is estopped\nsegments 30/100 executed")
+    assert client_display.format_summary(final).startswith("job 1 estopped: it is estopped\nsegments 30/100 executed")
 
 
 def test_the_progress_line_on_a_terminal() -> None:
     job = a_job("running", 25)
-    line = client_cli.progress_line(job)  # type: ignore[arg-type]
+    line = client_display.progress_line(job)  # type: ignore[arg-type]
     assert line == "job 1 running [#####...............] 25/100  25.0%  leg 25  at (25.000, 0.000) µm  ETA 7.50 s"
     shown = io.StringIO()
-    display = client_cli.JobDisplay(shown, is_tty=True)
+    display = client_display.JobDisplay(shown, is_tty=True)
     display.update(job)  # type: ignore[arg-type]
     display.clear()
     assert shown.getvalue() == "\r" + line + "\x1b[K\r\x1b[K"
@@ -618,6 +619,7 @@ def test_an_event_split_across_chunks_is_dispatched_at_its_blank_line() -> None:
 def test_the_clients_types_have_the_apis_fields(name: str) -> None:
     import typing
 
-    from piezod import api, client
+    from piezod import client
+    from piezod.api import schemas
 
-    assert set(typing.get_type_hints(getattr(client, name))) == set(getattr(api, name).model_fields)
+    assert set(typing.get_type_hints(getattr(client, name))) == set(getattr(schemas, name).model_fields)

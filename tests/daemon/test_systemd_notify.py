@@ -1,4 +1,4 @@
-"""piezod.systemd against a real unix datagram socket standing in for systemd's."""
+"""piezod.daemon.systemd against a real unix datagram socket standing in for systemd's."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from piezod.systemd import SystemdNotifier, watchdog_interval_s
+from piezod.daemon.systemd import SystemdNotifier, watchdog_interval_s
 
 
 @pytest.fixture
@@ -66,7 +66,7 @@ def test_no_socket_means_no_notifier(environ: dict[str, str]) -> None:
 def test_a_missing_socket_fails_quietly_and_warns_once(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     notifier = SystemdNotifier.from_environment({"NOTIFY_SOCKET": str(tmp_path / "gone")})
     assert notifier is not None
-    with caplog.at_level(logging.DEBUG, logger="piezod.systemd"), notifier:
+    with caplog.at_level(logging.DEBUG, logger="piezod.daemon.systemd"), notifier:
         assert notifier.ready() is False
         assert notifier.watchdog() is False
     warnings = [r for r in caplog.records if r.levelno == logging.WARNING]

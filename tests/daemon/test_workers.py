@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from piezod.daemon.workers import ChildPool
 from piezod.errors import OffloadError, ParameterError
-from piezod.offload import ChildPool
 
 POOL = ChildPool(2)
 

@@ -117,8 +117,10 @@ def test_console_entry_point_is_installed() -> None:
     assert result.returncode == 0 and result.stdout.startswith("piezod ")
 
 
-def test_the_cli_repeats_the_planners_sector_range() -> None:
-    from piezod import cli
-    from piezod.planning import switching_leg
-
-    assert (cli.MIN_SECTORS, cli.MAX_SECTORS) == (switching_leg.MIN_SECTORS, switching_leg.MAX_SECTORS)
+def test_the_command_line_starts_without_the_heavy_libraries() -> None:
+    """`piezod estop` must not wait for numpy, scipy or the web stack before it can send the ESTOP."""
+    heavy = "('numpy', 'scipy', 'pydantic', 'fastapi')"
+    code = f"import sys, piezod.cli; print(sorted(m for m in {heavy} if m in sys.modules))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from piezod.events import EventBus
+from piezod.daemon.events import EventBus
 
 
 async def test_every_subscriber_gets_every_event_in_order() -> None:

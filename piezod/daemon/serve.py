@@ -23,12 +23,12 @@ from pathlib import Path
 
 import uvicorn
 
-from piezod.api import create_app
-from piezod.config import PiezodConfig
-from piezod.daemon import Daemon
+from piezod.api.app import create_app
+from piezod.daemon.config import PiezodConfig
+from piezod.daemon.daemon import Daemon
+from piezod.daemon.stalls import StallReporter
+from piezod.daemon.systemd import SystemdNotifier, watchdog_interval_s
 from piezod.errors import ConfigError
-from piezod.stalls import StallReporter
-from piezod.systemd import SystemdNotifier, watchdog_interval_s
 
 log = logging.getLogger(__name__)
 

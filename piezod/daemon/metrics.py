@@ -14,10 +14,10 @@ from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metri
 from prometheus_client.registry import Collector
 
 from piezod.errors import StoreError
-from piezod.jobs.model import JobState
+from piezod.jobs.states import JobState
 
 if TYPE_CHECKING:
-    from piezod.daemon import Daemon
+    from piezod.daemon.daemon import Daemon
 
 LATENCY_BUCKETS_S = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
 

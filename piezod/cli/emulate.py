@@ -124,3 +124,15 @@ async def serve(args: argparse.Namespace) -> int:
 
 def command_emulate(args: argparse.Namespace) -> int:
     return asyncio.run(serve(args))
+
+
+def register(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    emulate = commands.add_parser(
+        "emulate",
+        help="run a fake driver board (a pty speaking slcan by default)",
+        description="A fake driver board: the protocol's board side moving a simulated robot. By default it "
+        "creates a pty speaking slcan (LAWICEL), as a USB-CAN adapter with the board behind it, and prints "
+        "the pty's path. Stops cleanly on Ctrl-C or SIGTERM.",
+    )
+    add_arguments(emulate)
+    emulate.set_defaults(handler=command_emulate)

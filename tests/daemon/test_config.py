@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from piezod.config import load_config, parse_config
-from piezod.daemon import Daemon
+from piezod.daemon.config import load_config, parse_config
+from piezod.daemon.daemon import Daemon
 from piezod.errors import ConfigError
 
 

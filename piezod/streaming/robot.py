@@ -1,11 +1,9 @@
-"""Streaming: a robot's segments to its board, reliably, fast enough that its queue never runs dry.
+"""A robot: one driver board's session, its commands, and the job it is streaming.
 
 Built on firmware_protocol's HostSession (sequence numbers, ACK/NACK, selective repeat,
-heartbeats) over any link. A ``Port`` is one link and the boards on it (several node ids
-on one CAN bus, or one board on a serial line): it reads the link in one task and hands each
-message to its robot. A ``Robot`` is one board: it connects (GET_INFO handshake, version and
-sector checks), keeps the board's watchdog fed, and streams one job at a time with
-``Robot.stream()``, lazily, from any iterator of segments.
+heartbeats) over a ``Port``. A ``Robot`` connects (GET_INFO handshake, version and sector
+checks), keeps the board's watchdog fed, and streams one job at a time with ``Robot.stream()``,
+lazily, from any iterator of segments (the job's bookkeeping is ``streaming.job``).
 
 ESTOP overtakes everything: ``Robot.estop()`` sends the frame at once, on its own task,
 ahead of what the host has queued, and CAN's lowest identifier wins the bus.
@@ -15,18 +13,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import enum
 import logging
-import math
-from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from firmware_protocol import (
     PROTOCOL_VERSION,
     BoardState,
     ClearFault,
-    Estop,
     FaultCode,
     Hold,
     HostSession,
@@ -36,9 +30,7 @@ from firmware_protocol import (
     Resume,
     Start,
     Stop,
-    seq_diff,
 )
-from firmware_protocol.can_codec import BROADCAST_NODE
 from firmware_protocol.session import (
     BoardFaulted,
     BoardReset,
@@ -55,30 +47,17 @@ from firmware_protocol.session import (
     StreamAborted,
     VersionMismatch,
 )
-from piezod.errors import (
-    BoardIncompatibleError,
-    BoardLimitError,
-    BoardUnavailableError,
-    LinkError,
-)
-from piezod.links.base import Link
+from piezod.errors import BoardIncompatibleError, BoardLimitError, BoardUnavailableError
 from piezod.segments import Calibration, SegmentSpec
+from piezod.streaming.job import JobStream, Outcome, ProgressCallback, StreamResult
+from piezod.streaming.port import Port
+from piezod.streaming.readiness import prepare_board
 
 log = logging.getLogger(__name__)
 
 # Frames a robot sends before it lets the event loop run others: a full credit window of 128
 # segments in one go kept the loop for tens of ms (GET p99 78 ms in bench/api_bench.py).
 SEND_BURST = 16
-
-
-class Outcome(enum.StrEnum):
-    """How a stream ended; the job takes the same name as its state."""
-
-    COMPLETED = "completed"
-    CANCELLED = "cancelled"
-    ESTOPPED = "estopped"
-    FAILED = "failed"
-    INTERRUPTED = "interrupted"
 
 
 @dataclass(frozen=True)
@@ -91,151 +70,8 @@ class StreamConfig:
     host: HostConfig = field(default_factory=HostConfig)
 
 
-@dataclass(frozen=True)
-class Progress:
-    """Where a stream stands; ``trace_um`` holds the positions reached since the last report."""
-
-    segments_sent: int
-    segments_acked: int  # in the board's queue or done
-    segments_done: int
-    leg: int  # the leg of the last segment executed (0 before the first)
-    position_um: tuple[float, float]
-    trace_um: tuple[tuple[float, float], ...] = ()
-
-
-@dataclass(frozen=True)
-class StreamResult:
-    outcome: Outcome
-    reason: str
-    segments_sent: int
-    segments_done: int
-    leg: int
-    position_um: tuple[float, float]  # dead reckoning from the executed segments
-    board_position_um: tuple[float, float] | None  # as the board measured it, if it can
-
-
-ProgressCallback = Callable[[Progress], None]
-
-
-@dataclass
-class _Job:
-    specs: Iterator[SegmentSpec]
-    calibration: Calibration
-    on_progress: ProgressCallback | None
-    done: asyncio.Future[StreamResult]
-    pending: deque[tuple[int, SegmentSpec]] = field(default_factory=deque)  # sent, not yet executed
-    sent: int = 0
-    first_seq: int | None = None
-    executed: int = 0
-    leg: int = 0
-    queued_us: int = 0  # excitation sent before START
-    last_seq: int | None = None
-    exhausted: bool = False
-    started: bool = False
-    finishing: Outcome | None = None  # STOP sent to end the job this way
-    finish_reason: str = ""
-    trace: list[tuple[float, float]] = field(default_factory=list)
-    next_progress: float = 0.0
-
-
-class Port:
-    """One link and the robots on it. Reads in one task; reopens the link when it is lost."""
-
-    def __init__(self, link: Link, *, reconnect_interval_s: float = 0.5) -> None:
-        self.link = link
-        self.reconnect_interval_s = reconnect_interval_s
-        self.robots: dict[int, Robot] = {}
-        self._reader: asyncio.Task[None] | None = None
-        self._closing = False
-        self._urgent_tasks: set[asyncio.Task[bool]] = set()
-        self.last_error: str = ""
-
-    def attach(self, robot: Robot) -> None:
-        if robot.node_id in self.robots:
-            raise BoardIncompatibleError(
-                f"robots {self.robots[robot.node_id].name!r} and {robot.name!r} share node {robot.node_id} "
-                f"on {self.link.name}"
-            )
-        self.robots[robot.node_id] = robot
-
-    async def start(self) -> None:
-        """Open the link (trying again in the background if it fails) and start reading."""
-        self._closing = False
-        try:
-            await self.link.open()
-        except LinkError as err:
-            self.last_error = str(err)
-            log.warning("%s", err)
-        self._reader = asyncio.get_running_loop().create_task(self._read(), name=f"port {self.link.name}")
-
-    async def close(self) -> None:
-        self._closing = True
-        if self._reader is not None:
-            self._reader.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._reader
-            self._reader = None
-        await self.link.close()
-
-    async def send(self, message: Message, node_id: int) -> bool:
-        """Send; False (and the robots told) when the link is down."""
-        try:
-            await self.link.send(message, node_id)
-        except LinkError as err:
-            self._link_down(str(err))
-            return False
-        return True
-
-    def send_urgent(self, message: Message, node_id: int) -> None:
-        """Send now if the link takes it at once (``Link.send_urgent``), or else as soon as the loop can."""
-        if self.link.send_urgent(message, node_id):
-            return
-        task = asyncio.get_running_loop().create_task(self.send(message, node_id))
-        self._urgent_tasks.add(task)
-        task.add_done_callback(self._urgent_tasks.discard)
-
-    async def _read(self) -> None:
-        loop = asyncio.get_running_loop()
-        while not self._closing:
-            if not self.link.is_open:
-                await asyncio.sleep(self.reconnect_interval_s)
-                try:
-                    await self.link.open()
-                except LinkError as err:
-                    self.last_error = str(err)
-                    continue
-                log.info("link %s is back", self.link.name)
-                self.last_error = ""
-                for robot in self.robots.values():
-                    robot._link_up(loop.time())
-                continue
-            try:
-                received = await self.link.receive()
-            except LinkError as err:
-                self._link_down(str(err))
-                continue
-            if received is None:
-                continue
-            target = self.robots.get(received.node_id)
-            if target is not None:
-                target._receive(received.message, loop.time())
-
-    def _link_down(self, reason: str) -> None:
-        if reason != self.last_error:
-            log.warning("link %s: %s", self.link.name, reason)
-        self.last_error = reason
-        for robot in self.robots.values():
-            robot._link_down(reason)
-
-    def estop_all(self, reason: str = "ESTOP of every robot") -> None:
-        """ESTOP to every board on this link at once: one broadcast frame, and each board's own."""
-        self.send_urgent(Estop(0), BROADCAST_NODE)
-        for robot in self.robots.values():
-            robot.estop(reason)
-
-
 class Robot:
-    """One board: its session, its telemetry, and the job it is streaming."""
+    """One board: its session, its state, and the job it is streaming."""
 
     def __init__(
         self, name: str, port: Port, node_id: int, calibration: Calibration, config: StreamConfig | None = None
@@ -248,15 +84,14 @@ class Robot:
         self.session = HostSession(node_id, self.config.host)
         self.position_um: tuple[float, float] = (0.0, 0.0)
         self.board_position_um: tuple[float, float] | None = None
-        self.problem = ""  # why the robot cannot take a job, if it cannot
         self.estopped = False  # ESTOP sent and not yet cleared
-        self._job: _Job | None = None
+        self._job: JobStream | None = None
         self._wakeup = asyncio.Event()
         self._connected = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._command_waiters: dict[int, asyncio.Future[str | None]] = {}
         self._incompatible = ""
-        self._needs_stop = True  # make sure the board is stopped before the first job after (re)connecting
+        self.needs_stop = True  # make sure the board is stopped before the first job after (re)connecting
         self.on_change: Callable[[Robot], None] | None = None  # connected, board state or ESTOP changed
         self._last_seen: tuple[bool, BoardState | None, bool] = (False, None, False)
         port.attach(self)
@@ -292,6 +127,16 @@ class Robot:
     @property
     def board_state(self) -> BoardState | None:
         return self.session.status.state if self.session.status is not None else None
+
+    @property
+    def is_estopped(self) -> bool:
+        """ESTOP sent and not cleared, or the board says it is in ESTOP."""
+        return self.estopped or self.board_state is BoardState.ESTOP
+
+    @property
+    def problem(self) -> str:
+        """Why the robot cannot take a job, if that is known: an incompatible board, a link that is down."""
+        return self._incompatible or (self.port.last_error if not self.session.ready else "")
 
     async def wait_connected(self, timeout_s: float | None = None) -> None:
         """Wait for the handshake; raises BoardUnavailableError or BoardIncompatibleError."""
@@ -351,11 +196,13 @@ class Robot:
         calibration = calibration or self.calibration
         await self.wait_connected()
         self.check_calibration(calibration)
-        await self._prepare_board()
+        await prepare_board(self)
         loop = asyncio.get_running_loop()
         if start_um is not None:
             self.position_um = start_um
-        job = _Job(iter(specs), calibration, on_progress, loop.create_future(), next_progress=loop.time())
+        job = JobStream(
+            iter(specs), calibration, on_progress, loop.create_future(), self.position_um, next_progress=loop.time()
+        )
         self._job = job
         self._wakeup.set()
         return await job.done
@@ -374,17 +221,17 @@ class Robot:
     async def hold(self) -> None:
         """Pause the running job where it is (the segment in progress keeps its remaining time)."""
         self._require_job("hold")
-        await self._command(Hold)
+        await self.command(Hold)
 
     async def resume(self) -> None:
         self._require_job("resume")
-        await self._command(Resume)
+        await self.command(Resume)
 
     async def stop(self, reason: str = "cancelled", outcome: Outcome = Outcome.CANCELLED) -> None:
         """End the running job gracefully: STOP clears the board's queue; the job ends ``outcome``."""
         job = self._require_job("stop")
         job.finishing, job.finish_reason = outcome, reason
-        await self._command(Stop)
+        await self.command(Stop)
         if self._job is job:
             self._end(outcome, reason)
 
@@ -392,47 +239,12 @@ class Robot:
         """Release a latched ESTOP or FAULT (refused by the board while a fault's cause persists)."""
         await self.wait_connected()
         if self.session.estop_pending:  # a CLEAR_FAULT ahead of the ESTOP's last repeat would be undone by it
-            await self._status_shows(lambda state: state is BoardState.ESTOP, "the ESTOP")
-        await self._command(ClearFault)
+            await self.status_shows(lambda state: state is BoardState.ESTOP, "the ESTOP")
+        await self.command(ClearFault)
         self.estopped = False
         self._note_change()
         # the board's ACK confirms the command ahead of the STATUS that shows it: wait for that too
-        await self._status_shows(lambda state: state not in (BoardState.ESTOP, BoardState.FAULT), "the fault cleared")
-
-    def telemetry(self) -> dict[str, object]:
-        s, stats, link = self.session, self.session.stats, self.port.link.stats
-        info = s.info
-        return {
-            "name": self.name,
-            "node_id": self.node_id,
-            "link": self.port.link.name,
-            "connected": s.ready,
-            "problem": self.problem or self._incompatible or (self.port.last_error if not s.ready else ""),
-            "board_state": self.board_state.name.lower() if self.board_state is not None else None,
-            "faults": int(s.status.faults) if s.status is not None else None,
-            "queue_depth": s.status.queue_depth if s.status is not None else None,
-            "boot_id": s.boot_id,
-            "protocol": f"{info.protocol_major}.{info.protocol_minor}" if info else None,
-            "firmware": f"{info.firmware_major}.{info.firmware_minor}.{info.firmware_patch}" if info else None,
-            "acked_seq": s.acked_seq,
-            "done_seq": s.done_seq,
-            "position_um": list(self.position_um),
-            "board_position_um": list(self.board_position_um) if self.board_position_um else None,
-            "busy": self.busy,
-            "estopped": self.estopped or self.board_state is BoardState.ESTOP,
-            "link_stats": {
-                "frames_sent": link.frames_sent,
-                "frames_received": link.frames_received,
-                "crc_errors": link.crc_errors,
-                "decode_errors": link.decode_errors,
-                "reconnects": link.reconnects,
-                "segments_sent": stats.segments_sent,
-                "retransmissions": stats.retransmissions,
-                "timeouts": stats.timeouts,
-                "nacks": stats.nacks,
-                "rtt_ms": stats.rtt_s * 1e3 if stats.rtt_s is not None else None,
-            },
-        }
+        await self.status_shows(lambda state: state not in (BoardState.ESTOP, BoardState.FAULT), "the fault cleared")
 
     # --- the driver task ----------------------------------------------------------------------------
 
@@ -455,7 +267,7 @@ class Robot:
             job = self._job
             if job is not None and job.on_progress is not None and loop.time() >= job.next_progress:
                 job.next_progress = loop.time() + self.config.progress_interval_s
-                self._report(job)
+                job.report(self.session)
             deadline = self.session.next_deadline()
             if job is not None and job.on_progress is not None:
                 deadline = min(deadline, job.next_progress)
@@ -467,37 +279,12 @@ class Robot:
                         await self._wakeup.wait()
 
     def _fill(self, now: float) -> None:
-        """Hand the session as many of the job's segments as the board's credit allows."""
         job = self._job
-        if job is None or job.finishing is not None or not self.session.ready:
+        if job is None:
             return
-        session = self.session
-        window = session.window()
-        while window > 0 and not job.exhausted:
-            spec = next(job.specs, None)
-            if spec is None:
-                job.exhausted = True
-                break
-            seq = session.send_segment(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, now)
-            job.pending.append((seq, spec))
-            if job.first_seq is None:
-                job.first_seq = seq
-            job.last_seq = seq
-            job.sent += 1
-            job.queued_us += spec.duration_us
-            window -= 1
-        enough = job.exhausted or window == 0 or job.queued_us >= self.config.start_after_s * 1e6
-        if not job.started and job.sent and enough:
-            session.command(Start, now)
-            job.started = True
-        if job.exhausted and not job.pending:
-            self._finish(job, Outcome.COMPLETED, f"all {job.executed} segments executed", now)
-
-    def _finish(self, job: _Job, outcome: Outcome, reason: str, now: float) -> None:
-        """End a job by STOP (back to IDLE, queue empty), then report it."""
-        if job.finishing is None:
-            job.finishing, job.finish_reason = outcome, reason
-            self.session.command(Stop, now)
+        job.fill(self.session, now, self.config.start_after_s)
+        if job.all_executed:
+            job.finish(self.session, Outcome.COMPLETED, f"all {job.executed} segments executed", now)
 
     # --- what the port calls ----------------------------------------------------------------------------
 
@@ -509,7 +296,7 @@ class Robot:
         if self._job is not None:
             self._end(Outcome.INTERRUPTED, f"link lost: {reason}")
         self._connected.clear()
-        self._needs_stop = True
+        self.needs_stop = True
         self._note_change()
         self._wakeup.set()
 
@@ -545,7 +332,7 @@ class Robot:
             elif isinstance(event, PositionReceived):
                 self.board_position_um = (event.position.x_um, event.position.y_um)
             elif isinstance(event, BoardReset):
-                self._needs_stop = True
+                self.needs_stop = True
                 self._connected.clear()
                 if self._job is not None:
                     self._end(
@@ -563,7 +350,7 @@ class Robot:
                     self._end(Outcome.FAILED, f"the board refused segment {event.nack.ref}: {event.nack.reason.name}")
             elif isinstance(event, LinkLost):
                 self._connected.clear()
-                self._needs_stop = True
+                self.needs_stop = True
                 if self._job is not None:
                     self._end(Outcome.INTERRUPTED, f"link lost: {event.reason}")
             elif isinstance(event, StreamAborted):
@@ -591,21 +378,9 @@ class Robot:
 
     def _on_executed(self, done_seq: int) -> None:
         job = self._job
-        if job is None:
-            return
-        cal = job.calibration
-        x, y = self.position_um
-        while job.pending and seq_diff(job.pending[0][0], done_seq) <= 0:
-            _, spec = job.pending.popleft()
-            distance_um = cal.speed(spec.sector) * spec.duration_us / 1e6
-            angle = math.radians(cal.direction_deg(spec.sector))
-            x += distance_um * math.cos(angle)
-            y += distance_um * math.sin(angle)
-            if job.on_progress is not None:
-                job.trace.append((x, y))
-            job.executed += 1
-            job.leg = spec.leg
-        self.position_um = (x, y)
+        if job is not None:
+            job.executed_up_to(done_seq)
+            self.position_um = job.position_um
 
     def _on_aborted(self, reason: str) -> None:
         job = self._job
@@ -625,7 +400,7 @@ class Robot:
     def _on_confirmed(self, command: type[Message]) -> None:
         job = self._job
         if command is Stop:
-            self._needs_stop = False
+            self.needs_stop = False
             if job is not None and job.finishing is not None:
                 self._end(job.finishing, job.finish_reason)
 
@@ -644,33 +419,18 @@ class Robot:
             return
         # what was sent and not executed is forgotten: it is never resent into another job
         job.pending.clear()
-        self._report(job)
-        job.done.set_result(
-            StreamResult(outcome, reason, job.sent, job.executed, job.leg, self.position_um, self.board_position_um)
-        )
+        job.report(self.session)
+        job.done.set_result(job.result(outcome, reason, self.board_position_um))
         self._wakeup.set()
-
-    def _acked(self, job: _Job) -> int:
-        acked = self.session.acked_seq
-        if job.first_seq is None or acked is None:
-            return job.executed
-        return min(max(seq_diff(acked, job.first_seq) + 1, job.executed), job.sent)
-
-    def _report(self, job: _Job) -> None:
-        if job.on_progress is None:
-            job.trace.clear()
-            return
-        trace, job.trace = tuple(job.trace), []
-        job.on_progress(Progress(job.sent, self._acked(job), job.executed, job.leg, self.position_um, trace))
 
     # --- helpers ------------------------------------------------------------------------------------------
 
-    def _require_job(self, what: str) -> _Job:
+    def _require_job(self, what: str) -> JobStream:
         if self._job is None:
             raise BoardUnavailableError(f"robot {self.name} has no job to {what}")
         return self._job
 
-    async def _command(self, kind: type[Message]) -> None:
+    async def command(self, kind: type[Message]) -> None:
         """Send a state command and wait for the board's confirmation."""
         if not self.session.ready:
             raise BoardUnavailableError(f"robot {self.name}: not connected")
@@ -690,7 +450,7 @@ class Robot:
         if refused is not None:
             raise BoardUnavailableError(f"robot {self.name}: the board refused {kind.__name__.upper()}: {refused}")
 
-    async def _status_shows(self, wanted: Callable[[BoardState], bool], what: str) -> None:
+    async def status_shows(self, wanted: Callable[[BoardState], bool], what: str) -> None:
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.config.command_timeout_s
         while (state := self.board_state) is None or not wanted(state):
@@ -699,24 +459,3 @@ class Robot:
             self.session.request_status(loop.time())
             self._wakeup.set()
             await asyncio.sleep(0.01)
-
-    async def _prepare_board(self) -> None:
-        """Before a job: a board left running is stopped; a watchdog fault from a host crash is cleared.
-
-        ESTOP and every other fault stay latched until a person clears them.
-        """
-        status = self.session.status
-        if status is None:
-            raise BoardUnavailableError(f"robot {self.name}: no status from the board yet")
-        if self.estopped or status.state is BoardState.ESTOP:
-            raise BoardUnavailableError(f"robot {self.name} is estopped: clear the fault first")
-        if status.state is BoardState.FAULT:
-            if status.faults and int(status.faults) == 1 << (FaultCode.WATCHDOG - 1):
-                log.info("robot %s: clearing the watchdog fault left by a silent host", self.name)
-                await self._command(ClearFault)
-                await self._status_shows(lambda state: state is not BoardState.FAULT, "the fault cleared")
-            else:
-                raise BoardUnavailableError(f"robot {self.name} is in FAULT ({status.faults!r}): clear the fault first")
-        if self._needs_stop or status.state is not BoardState.IDLE or status.queue_depth:
-            await self._command(Stop)
-            self._needs_stop = False

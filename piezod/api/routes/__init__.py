@@ -1,0 +1,27 @@
+"""The API's endpoints, one router per area: ``jobs``, ``robots``, ``events``, ``health``.
+
+Each module's ``router(context)`` returns its routes; they talk to the daemon through the job
+manager's methods (``view``, ``views``, ``robot_view``, ``submit``, …), never its internals.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from piezod.daemon.daemon import Daemon
+from piezod.daemon.metrics import Metrics
+from piezod.daemon.workers import ChildPool
+from piezod.jobs.manager import JobManager
+
+
+@dataclass(frozen=True)
+class Context:
+    """What the routers share: the daemon, its manager, the API key's dependency, metrics and the plot workers."""
+
+    daemon: Daemon
+    manager: JobManager
+    changes: Sequence[Any]  # the dependencies of every endpoint that changes anything (the API key)
+    metrics: Metrics
+    plotters: ChildPool

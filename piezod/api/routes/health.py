@@ -1,0 +1,36 @@
+"""Health and metrics: GET /healthz for people and service managers, GET /metrics for Prometheus."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response
+
+from piezod import __version__
+from piezod.api.routes import Context
+from piezod.api.schemas import HealthOut
+from piezod.api.views import robot_brief
+from piezod.errors import StoreError
+
+
+def router(context: Context) -> APIRouter:
+    manager = context.manager
+    routes = APIRouter(tags=["watching"])
+
+    @routes.get("/healthz", response_model=HealthOut)
+    async def health() -> HealthOut:
+        """The daemon, its database, and each robot's link and board."""
+        try:
+            manager.store.count_jobs()
+            database = "ok"
+        except StoreError as err:
+            database = str(err)
+        robots = {view.robot.name: robot_brief(view.robot) for view in manager.robot_views()}
+        healthy = database == "ok" and all(r["connected"] and not r["estopped"] for r in robots.values())
+        return HealthOut(status="ok" if healthy else "degraded", version=__version__, database=database, robots=robots)
+
+    @routes.get("/metrics", response_class=Response)
+    async def prometheus() -> Response:
+        """Prometheus text format: jobs by state, segments, retransmissions, link errors, ESTOPs, latencies."""
+        body, content_type = context.metrics.render()
+        return Response(body, media_type=content_type)
+
+    return routes

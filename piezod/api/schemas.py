@@ -1,0 +1,138 @@
+"""The API's response documents (pydantic): what every endpoint answers, as /openapi.json describes it.
+
+Request bodies are the job model's own (``piezod.jobs.model.JobRequest``). Lengths are µm, units
+are in the field names.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field
+
+from piezod.jobs.model import JobRequest
+from piezod.jobs.states import JobState
+
+
+class ErrorBody(BaseModel):
+    detail: str = Field(description="what is wrong, for a person")
+    field: str | None = Field(default=None, description="the request field it is about, if one")
+
+
+class ProgressOut(BaseModel):
+    segments_total: int | None
+    segments_sent: int
+    segments_acked: int = Field(description="in the board's queue or executed")
+    segments_done: int = Field(description="executed to their end")
+    leg: int = Field(description="the leg of the last segment executed")
+    position_um: list[float] | None = Field(description="the robot's estimated position")
+    planning_fraction: float | None = Field(description="while planning: the part of the curve covered")
+
+
+class TimingsOut(BaseModel):
+    created_at: float
+    updated_at: float
+    started_at: float | None = Field(description="when it started running")
+    finished_at: float | None
+    estimated_duration_s: float | None = Field(description="excitation and dead time of its segments")
+    running_s: float | None = Field(description="time since it started (until it finished)")
+
+
+class JobOut(BaseModel):
+    id: int
+    robot: str
+    state: JobState
+    reason: str
+    name: str | None
+    request: JobRequest
+    progress: ProgressOut
+    timings: TimingsOut
+    plan: dict[str, Any] | None = Field(description="the plan's summary once planned")
+
+
+class JobListOut(BaseModel):
+    jobs: list[JobOut]
+    total: int
+    limit: int
+    offset: int
+
+
+class LegOut(BaseModel):
+    i: int
+    sector: int
+    start: list[float]
+    end: list[float]
+    length: float
+
+
+class PlanOut(BaseModel):
+    status: str
+    reason: str
+    method: str
+    switching_points: int = Field(description="n, the number of legs")
+    epsilon_um: float
+    alpha_deg: float
+    sectors: int
+    length_um: float
+    segments: int | None
+    estimated_duration_s: float | None
+    expected_end_um: list[float] | None
+    short_leg_count: int = Field(description="legs shorter than the shortest segment (carried to the next)")
+    short_legs: list[dict[str, float]] = Field(description="the first 100 of them")
+    warnings: list[str]
+    legs: list[LegOut] | None = Field(description="omitted with ?legs=false")
+
+
+class LinkStatsOut(BaseModel):
+    frames_sent: int
+    frames_received: int
+    crc_errors: int
+    decode_errors: int
+    reconnects: int
+    segments_sent: int
+    retransmissions: int
+    timeouts: int
+    nacks: int
+    rtt_ms: float | None
+
+
+class RobotOut(BaseModel):
+    name: str
+    node_id: int
+    link: str
+    connected: bool
+    problem: str
+    board_state: str | None
+    faults: int | None
+    queue_depth: int | None
+    boot_id: int | None
+    protocol: str | None
+    firmware: str | None
+    acked_seq: int | None
+    done_seq: int | None
+    position_um: list[float]
+    board_position_um: list[float] | None
+    busy: bool
+    estopped: bool
+    emulated: bool
+    current_job: int | None
+    link_stats: LinkStatsOut
+
+
+class RobotListOut(BaseModel):
+    robots: list[RobotOut]
+
+
+class EstopOut(BaseModel):
+    estopped: list[str] = Field(description="robots the ESTOP was sent to, at once")
+    not_connected: list[str] = Field(description="of those, the ones whose board does not answer now")
+
+
+class HealthOut(BaseModel):
+    status: Literal["ok", "degraded"]
+    version: str
+    database: str
+    robots: dict[str, dict[str, Any]]
+
+
+ERRORS: dict[int | str, dict[str, Any]] = {code: {"model": ErrorBody} for code in (400, 401, 404, 409, 413, 422, 503)}

@@ -1,0 +1,199 @@
+"""``piezod plan``: plan one curve by the switching leg method and print, draw or emulate its legs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import TYPE_CHECKING, Any
+
+from piezod.cli.common import UNITS, add_curve_arguments, curve_from_args, start_from_arg
+from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
+
+if TYPE_CHECKING:
+    from piezod.planning.curves import Curve
+    from piezod.planning.plan import Plan
+
+
+def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
+    curve = parser.add_argument_group("curve (give exactly one of --expr, --x-expr/--y-expr, --points)")
+    add_curve_arguments(curve)
+    method = parser.add_argument_group("method")
+    method.add_argument("--epsilon", type=float, default=0.1, help="tube half-width ε (default 0.1)")
+    method.add_argument(
+        "--alpha", type=float, default=0.0, help="angle α of sector 1 to the x axis, degrees (default 0)"
+    )
+    method.add_argument(
+        "--sectors", type=int, default=3, help=f"electrode sectors m, {MIN_SECTORS} to {MAX_SECTORS} (default 3)"
+    )
+    method.add_argument(
+        "--start",
+        default="lower",
+        metavar="lower|upper|curve|X,Y",
+        help="start on g** (lower, the default), on g* (upper), on the curve, or at a point in the tube",
+    )
+    method.add_argument("--step", type=float, help="look-ahead step s ≥ ε of eq. (10) (default ε)")
+    output = parser.add_argument_group("output")
+    output.add_argument("--unit", choices=sorted(UNITS), default="um", help="unit of all coordinates (default um)")
+    output.add_argument("--json", action="store_true", help="print the plan as JSON")
+    output.add_argument("--summary", action="store_true", help="print the summary without the table of legs")
+    output.add_argument("--plot", metavar="FILE", help="draw the plan to FILE (.png, .svg or .pdf)")
+    robot = parser.add_argument_group("emulation (--emulate: run the plan's segments on the built-in emulator)")
+    robot.add_argument(
+        "--emulate", action="store_true", help="drive a noise-free emulated robot and report its true path"
+    )
+    robot.add_argument("--speed", type=float, default=200.0, help="robot speed at 40 V, 25 kHz, µm/s (default 200)")
+    robot.add_argument("--amplitude", type=float, default=40.0, help="excitation amplitude, V (default 40)")
+    robot.add_argument("--frequency", type=int, default=25_000, help="excitation frequency, Hz (default 25000)")
+
+
+def format_plan(plan: Plan, unit: str, *, legs: bool = True) -> str:
+    u = UNITS[unit]
+    s = plan.settings
+    angles = ", ".join(f"{a:g}°" for a in s.sector_angles_deg())
+    lines = [
+        plan.curve,
+        f"ε = {s.epsilon:g} {u}, α = {s.alpha_deg:g}°, m = {s.sectors} (γ = {angles}), "
+        f"s = {s.step:g}, start: {s.start}",
+        f"status: {plan.status}: {plan.reason}",
+        f"switching points n = {plan.switching_points}, path length {plan.total_length:.6g} {u}",
+    ]
+    lines.extend(f"warning: {w}" for w in plan.warnings)
+    if legs and plan.switching_points:
+        lines.append("")
+        lines.append(
+            f"{'i':>6} {'sector':>6} {'start x':>12} {'start y':>12} {'end x':>12} {'end y':>12} {'length':>11}  rule"
+        )
+        for leg in plan.iter_legs():
+            lines.append(
+                f"{leg.index:>6} {leg.sector:>6} {leg.start[0]:>12.6g} {leg.start[1]:>12.6g} "
+                f"{leg.end[0]:>12.6g} {leg.end[1]:>12.6g} {leg.length:>11.5g}  {leg.rule}"
+            )
+    return "\n".join(lines)
+
+
+class _Progress:
+    """A one-line progress display on stderr, shown only for a terminal."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.active = sys.stderr.isatty()
+        self.shown = False
+
+    def __call__(self, fraction: float) -> None:
+        if self.active:
+            sys.stderr.write(f"\r{self.label} {100 * fraction:5.1f}%")
+            sys.stderr.flush()
+            self.shown = True
+
+    def done(self) -> None:
+        if self.shown:
+            sys.stderr.write("\r" + " " * (len(self.label) + 8) + "\r")
+            sys.stderr.flush()
+
+
+def command_plan(args: argparse.Namespace) -> int:
+    curve = curve_from_args(args)
+    progress = _Progress("planning")
+    try:
+        from piezod.planning.switching_leg import plan_switching_legs
+
+        plan = plan_switching_legs(
+            curve,
+            epsilon=args.epsilon,
+            alpha_deg=args.alpha,
+            sectors=args.sectors,
+            start=start_from_arg(args.start),
+            step=args.step,
+            on_progress=progress,
+        )
+    finally:
+        progress.done()
+    emulated = emulate(plan, curve, args) if args.emulate else None
+    if args.json:
+        document: dict[str, Any] = plan.to_dict()
+        document["unit"] = args.unit
+        if emulated is not None:
+            document["emulated"] = emulated[1]
+        print(json.dumps(document, indent=1))
+    else:
+        print(format_plan(plan, args.unit, legs=not args.summary))
+        if emulated is not None:
+            e = emulated[1]
+            u = UNITS[args.unit]
+            verdict = "inside the tube" if e["inside"] else "OUTSIDE the tube"
+            print(
+                f"emulated: {e['segments']} segments, {e['duration_s']:.3f} s of motion; the true path strays at most "
+                f"{e['max_distance']:.6g} {u} from the curve (ε = {plan.settings.epsilon:g}, plus "
+                f"{e['rounding']:.2g} {u} for durations in whole µs): {verdict}; it ends "
+                f"{e['end_error']:.3g} {u} from the plan's end"
+            )
+            if e["short_legs"]:
+                print(f"warning: {e['short_legs']} legs were shorter than the shortest segment")
+    if args.plot:
+        from piezod.plotting import plan_figure, save_figure
+
+        executed = emulated[0] if emulated is not None else None
+        figure = plan_figure(
+            curve, plan, unit=UNITS[args.unit], executed=executed, executed_label="emulated (true path)"
+        )
+        path = save_figure(figure, args.plot)
+        if not args.json:
+            print(f"plot written to {path}")
+    return 0
+
+
+def emulate(plan: Plan, curve: Curve, args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """The plan's segments on a noise-free emulated robot: its true path (in the plan's unit) and a summary."""
+    import dataclasses
+
+    import numpy as np
+
+    from piezod.emulator.trial import emulate_plan
+    from piezod.planning.tube import check_path
+    from piezod.segments import Calibration
+
+    scale = 1000.0 if args.unit == "mm" else 1.0  # the calibration's speeds are in µm/s
+    in_um = dataclasses.replace(
+        plan,
+        starts=plan.starts * scale,
+        ends=plan.ends * scale,
+        settings=dataclasses.replace(plan.settings, epsilon=plan.settings.epsilon * scale),
+    )
+    calibration = Calibration(
+        sectors=plan.settings.sectors,
+        alpha_deg=plan.settings.alpha_deg,
+        speed_um_s=(args.speed,),
+        amplitude_v=args.amplitude,
+        frequency_hz=args.frequency,
+    )
+    trial = emulate_plan(in_um, calibration)
+    path = trial.path_um / scale
+    report = check_path(curve, path[:-1], path[1:], plan.settings.epsilon)
+    # each sector's rounding to whole µs is carried, never summed: half a µs of motion per sector at most
+    rounding = calibration.sectors * 0.5e-6 * max(calibration.speed(j) for j in range(1, calibration.sectors + 1))
+    rounding /= scale
+    summary = {
+        "segments": trial.segments,
+        "duration_s": sum(e.duration_us for e in trial.executions) / 1e6,
+        "max_distance": report.max_distance,
+        "rounding": rounding,
+        "inside": bool(report.max_distance <= plan.settings.epsilon + rounding),
+        "end": [float(path[-1, 0]), float(path[-1, 1])],
+        "end_error": float(np.hypot(*(path[-1] - plan.ends[-1]))),
+        "short_legs": len(trial.short_legs),
+    }
+    return path, summary
+
+
+def register(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    plan = commands.add_parser(
+        "plan",
+        help="plan one curve and print its legs",
+        description="Plan legs that follow a curve within ε by the switching leg method. "
+        "Coordinates are in micrometres unless --unit mm.",
+        epilog="example: piezod plan --expr 'sin(x)' --x-start -3.14159 --x-end 3.14159 "
+        "--epsilon 0.1 --alpha 45 --plot sin.png",
+    )
+    _add_plan_arguments(plan)
+    plan.set_defaults(handler=command_plan)

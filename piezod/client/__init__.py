@@ -1,0 +1,25 @@
+"""A Python client of piezod's REST API: ``PiezodClient`` (httpx), with the API's documents as TypedDicts.
+
+It imports httpx and the standard library only, never the planner or the daemon, so scripts and
+the command line's client commands start at once.
+"""
+
+from piezod.client.client import (
+    EstopOut,
+    HealthOut,
+    JobListOut,
+    JobOut,
+    LinkStatsOut,
+    PiezodClient,
+    PlanOut,
+    ProgressOut,
+    RobotListOut,
+    RobotOut,
+    TimingsOut,
+)
+from piezod.client.sse import SseDecoder, SseEvent
+
+__all__ = [
+    "EstopOut", "HealthOut", "JobListOut", "JobOut", "LinkStatsOut", "PiezodClient", "PlanOut", "ProgressOut",
+    "RobotListOut", "RobotOut", "SseDecoder", "SseEvent", "TimingsOut",
+]  # fmt: skip

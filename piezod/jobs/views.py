@@ -1,0 +1,33 @@
+"""What the daemon says about a job or a robot: the stored record joined with what is happening now.
+
+The job manager builds these (``JobManager.view``, ``views``, ``robot_view``); the API renders
+them. Plain frozen records: no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from piezod.jobs.model import Job
+from piezod.streaming import Progress as StreamProgress
+from piezod.streaming import Robot
+
+
+@dataclass(frozen=True)
+class JobView:
+    """A job as it stands: its record, when it ran, and the latest report of its stream if it is running."""
+
+    job: Job
+    started_at: float | None  # when it first started running (Unix time, s)
+    finished_at: float | None
+    live: StreamProgress | None = None  # newer than the stored progress while the job runs
+    planning_fraction: float | None = None  # while planning: the part of the curve covered
+
+
+@dataclass(frozen=True)
+class RobotView:
+    """A robot as the job manager knows it, beside its board's own state (``robot``)."""
+
+    robot: Robot
+    emulated: bool
+    current_job: int | None

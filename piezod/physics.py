@@ -1,0 +1,60 @@
+"""How a piezorobot moves while one electrode sector is excited: the one model of its motion.
+
+Sector j drives the robot along γ_j (``piezod.planning.sectors``) at a speed proportional to the
+excitation's amplitude, shaped by the plate's resonance (off-resonance frequencies move it
+slower) and normalised to the sector's speed at a reference excitation (40 V, 25 kHz); below a
+threshold amplitude it does not move. The calibration turns legs into durations with this law,
+dead reckoning integrates it, and the emulator moves by it (adding its own noise). Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from piezod.planning.sectors import sector_angle_deg
+
+
+def resonance_gain(frequency_hz: float, resonance_hz: float, quality_factor: float) -> float:
+    """The amplitude response of a second-order resonator: 1 at resonance, less on either side."""
+    if frequency_hz <= 0:
+        return 0.0
+    ratio = frequency_hz / resonance_hz
+    return 1.0 / math.sqrt(1.0 + quality_factor**2 * (ratio - 1.0 / ratio) ** 2)
+
+
+@dataclass(frozen=True)
+class MotionLaw:
+    """The noise-free motion of one robot: per-sector speeds at a reference excitation, and how they scale."""
+
+    sectors: int
+    alpha_deg: float
+    speeds_um_s: tuple[float, ...]  # one per sector, at the reference excitation
+    reference_amplitude_v: float = 40.0
+    reference_frequency_hz: float = 25_000.0
+    resonance_hz: float = 25_000.0
+    quality_factor: float = 8.0
+    threshold_v: float = 0.0  # no motion below this amplitude
+
+    def direction_deg(self, sector: int) -> float:
+        return sector_angle_deg(self.alpha_deg, self.sectors, sector)
+
+    def speed_um_s(self, sector: int, amplitude_v: float, frequency_hz: float) -> float:
+        """µm/s of ``sector`` at this excitation (0 for a sector the robot does not have)."""
+        if not 1 <= sector <= self.sectors or amplitude_v < self.threshold_v:
+            return 0.0
+        gain = resonance_gain(frequency_hz, self.resonance_hz, self.quality_factor)
+        reference = resonance_gain(self.reference_frequency_hz, self.resonance_hz, self.quality_factor)
+        return self.speeds_um_s[sector - 1] * (amplitude_v / self.reference_amplitude_v) * gain / reference
+
+    def velocity_um_s(self, sector: int, amplitude_v: float, frequency_hz: float) -> tuple[float, float]:
+        speed = self.speed_um_s(sector, amplitude_v, frequency_hz)
+        angle = math.radians(self.direction_deg(sector))
+        return speed * math.cos(angle), speed * math.sin(angle)
+
+    def displacement_um(
+        self, sector: int, amplitude_v: float, frequency_hz: float, duration_us: float
+    ) -> tuple[float, float]:
+        """How far one segment moves the robot, by this law."""
+        vx, vy = self.velocity_um_s(sector, amplitude_v, frequency_hz)
+        return vx * duration_us / 1e6, vy * duration_us / 1e6

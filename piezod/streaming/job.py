@@ -1,0 +1,141 @@
+"""One job's stream: its segments on their way to the board, what was executed, and how it ended.
+
+The robot (``streaming.robot``) owns the board's session; a ``JobStream`` is the bookkeeping of
+the job it is streaming: it hands the session as many segments as the board's credit allows,
+sends START once enough is queued, follows the board's executed count by dead reckoning
+(``segments.dead_reckon``: an estimate from the calibration, not a measurement) and reports
+progress. No I/O and no clocks of its own: the robot passes the session and the time in.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+from firmware_protocol import HostSession, Start, Stop, seq_diff
+from piezod.segments import Calibration, SegmentSpec, dead_reckon
+
+
+class Outcome(enum.StrEnum):
+    """How a stream ended; the job takes the same name as its state."""
+
+    COMPLETED = "completed"
+    CANCELLED = "cancelled"
+    ESTOPPED = "estopped"
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where a stream stands; ``trace_um`` holds the positions reached since the last report."""
+
+    segments_sent: int
+    segments_acked: int  # in the board's queue or done
+    segments_done: int
+    leg: int  # the leg of the last segment executed (0 before the first)
+    position_um: tuple[float, float]  # dead reckoning: estimated
+    trace_um: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class StreamResult:
+    outcome: Outcome
+    reason: str
+    segments_sent: int
+    segments_done: int
+    leg: int
+    position_um: tuple[float, float]  # dead reckoning from the executed segments: estimated
+    board_position_um: tuple[float, float] | None  # as the board measured it, if it can
+
+
+ProgressCallback = Callable[[Progress], None]
+
+
+@dataclass
+class JobStream:
+    """The job a robot is streaming."""
+
+    specs: Iterator[SegmentSpec]
+    calibration: Calibration
+    on_progress: ProgressCallback | None
+    done: asyncio.Future[StreamResult]
+    position_um: tuple[float, float]
+    pending: deque[tuple[int, SegmentSpec]] = field(default_factory=deque)  # sent, not yet executed
+    sent: int = 0
+    first_seq: int | None = None
+    executed: int = 0
+    leg: int = 0
+    queued_us: int = 0  # excitation sent before START
+    last_seq: int | None = None
+    exhausted: bool = False
+    started: bool = False
+    finishing: Outcome | None = None  # STOP sent to end the job this way
+    finish_reason: str = ""
+    trace: list[tuple[float, float]] = field(default_factory=list)
+    next_progress: float = 0.0
+
+    @property
+    def all_executed(self) -> bool:
+        return self.exhausted and not self.pending
+
+    def fill(self, session: HostSession, now: float, start_after_s: float) -> None:
+        """Hand the session as many segments as the board's credit allows; START once enough is queued."""
+        if self.finishing is not None or not session.ready:
+            return
+        window = session.window()
+        while window > 0 and not self.exhausted:
+            spec = next(self.specs, None)
+            if spec is None:
+                self.exhausted = True
+                break
+            seq = session.send_segment(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, now)
+            self.pending.append((seq, spec))
+            if self.first_seq is None:
+                self.first_seq = seq
+            self.last_seq = seq
+            self.sent += 1
+            self.queued_us += spec.duration_us
+            window -= 1
+        enough = self.exhausted or window == 0 or self.queued_us >= start_after_s * 1e6
+        if not self.started and self.sent and enough:
+            session.command(Start, now)
+            self.started = True
+
+    def finish(self, session: HostSession, outcome: Outcome, reason: str, now: float) -> None:
+        """End the job by STOP (back to IDLE, queue empty); the robot reports it once STOP is confirmed."""
+        if self.finishing is None:
+            self.finishing, self.finish_reason = outcome, reason
+            session.command(Stop, now)
+
+    def executed_up_to(self, done_seq: int) -> None:
+        """The board has executed every segment up to ``done_seq``: move the estimate on."""
+        position = self.position_um
+        while self.pending and seq_diff(self.pending[0][0], done_seq) <= 0:
+            _, spec = self.pending.popleft()
+            position = dead_reckon(position, spec, self.calibration)
+            if self.on_progress is not None:
+                self.trace.append(position)
+            self.executed += 1
+            self.leg = spec.leg
+        self.position_um = position
+
+    def acked(self, session: HostSession) -> int:
+        acked = session.acked_seq
+        if self.first_seq is None or acked is None:
+            return self.executed
+        return min(max(seq_diff(acked, self.first_seq) + 1, self.executed), self.sent)
+
+    def report(self, session: HostSession) -> None:
+        """Tell ``on_progress`` where the stream stands, with the positions reached since the last report."""
+        if self.on_progress is None:
+            self.trace.clear()
+            return
+        trace, self.trace = tuple(self.trace), []
+        self.on_progress(Progress(self.sent, self.acked(session), self.executed, self.leg, self.position_um, trace))
+
+    def result(self, outcome: Outcome, reason: str, board_position_um: tuple[float, float] | None) -> StreamResult:
+        return StreamResult(outcome, reason, self.sent, self.executed, self.leg, self.position_um, board_position_um)
