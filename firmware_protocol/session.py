@@ -375,6 +375,16 @@ class HostSession:
         """Forget the segments in flight (the board has cleared or will clear its queue)."""
         return self._abort(reason, now)
 
+    def link_lost(self, reason: str, now: float) -> list[Event]:
+        """The transport is gone (an unplugged adapter): the board is unreachable until ``connect()`` again.
+
+        Nothing is sent and no timer runs while the session is lost; an ESTOP not yet confirmed
+        is repeated once it is connected again.
+        """
+        if self.state is HostState.LOST:
+            return []
+        return self._lose(reason, now)
+
     # --- what the transport calls ------------------------------------------------------------------
 
     def outgoing(self) -> list[Message]:
@@ -425,7 +435,9 @@ class HostSession:
         return events
 
     def next_deadline(self) -> float:
-        """When ``tick`` has something to do next, at the latest."""
+        """When ``tick`` has something to do next, at the latest (never, while the session is lost)."""
+        if self.state is HostState.LOST:
+            return math.inf  # tick does nothing until connect(): a deadline in the past would be a busy loop
         deadlines = [self._last_sent + self._heartbeat_interval()]
         if self._last_heard is not None:
             deadlines.append(self._last_heard + self.config.board_silence_s)

@@ -88,6 +88,7 @@ class LinkStatsOut(BaseModel):
     frames_received: int
     crc_errors: int
     decode_errors: int
+    garbled: int
     reconnects: int
     segments_sent: int
     retransmissions: int

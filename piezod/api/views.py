@@ -83,6 +83,7 @@ def robot_out(view: RobotView) -> RobotOut:
             frames_received=link.frames_received,
             crc_errors=link.crc_errors,
             decode_errors=link.decode_errors,
+            garbled=link.garbled,
             reconnects=link.reconnects,
             segments_sent=stats.segments_sent,
             retransmissions=stats.retransmissions,

@@ -247,7 +247,7 @@ def format_status(url: str, health: HealthOut, robots: Sequence[RobotOut]) -> st
     for r in robots:
         s = r["link_stats"]
         errors = {"timeouts": s["timeouts"], "NACKs": s["nacks"], "CRC errors": s["crc_errors"]}
-        errors |= {"decode errors": s["decode_errors"], "reconnects": s["reconnects"]}
+        errors |= {"decode errors": s["decode_errors"], "garbled lines": s["garbled"], "reconnects": s["reconnects"]}
         counted = ", ".join(f"{n} {name}" for name, n in errors.items() if n)
         if r["problem"] or counted:
             lines.append(f"{r['name']}: {'; '.join(x for x in (r['problem'], counted) if x)}")

@@ -68,6 +68,7 @@ class LinkStatsOut(TypedDict):
     frames_received: int
     crc_errors: int
     decode_errors: int
+    garbled: int
     reconnects: int
     segments_sent: int
     retransmissions: int

@@ -9,7 +9,6 @@ CAN bus. An ``emulated`` robot gets an in-process emulator on the far side of it
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import os
 from dataclasses import dataclass, field
@@ -47,6 +46,7 @@ class Daemon:
         self.robots: dict[str, Robot] = {}
         self.emulators: dict[str, Emulator] = {}
         self._emulator_tasks: list[asyncio.Task[None]] = []
+        self._warming: asyncio.Future[None] | None = None
         slots: dict[str, RobotSlot] = {}
         for robot_config in self.config.robots:
             calibration = _calibration(robot_config)
@@ -67,7 +67,7 @@ class Daemon:
             board_options["record"] = robot.emulator.record
             host, board = LoopbackLink.pair(f"emulator:{robot.name}", host=host_options, board=board_options)
             self._emulate(robot, board)
-            port = Port(host, reconnect_interval_s=self.stream_config.reconnect_interval_s)
+            port = Port(host)
             self.ports[f"loopback:{robot.name}"] = port
             return port
         key = str(spec)
@@ -82,7 +82,7 @@ class Daemon:
             elif spec.kind == "serial":
                 options = {"baudrate": robot.baudrate}
             link: Link = create_link(spec, **options)
-            self.ports[key] = Port(link, reconnect_interval_s=self.stream_config.reconnect_interval_s)
+            self.ports[key] = Port(link)
         port = self.ports[key]
         if spec.kind == "can":
             _listen_to(port.link, robot.node_id)
@@ -110,7 +110,8 @@ class Daemon:
     async def start(self) -> None:
         """Store first (a database that cannot open stops the start), then emulators, links, robots, jobs."""
         self.store.open()
-        await self.manager.planners.warm_up()  # the planners' forkserver imports numpy and scipy once, now
+        # the planners' forkserver imports numpy and scipy once, now, without holding the start
+        self._warming = asyncio.ensure_future(self.manager.planners.warm_up())
         loop = asyncio.get_running_loop()
         for name, emulator in self.emulators.items():
             self._emulator_tasks.append(loop.create_task(emulator.run(), name=f"emulator {name}"))
@@ -121,17 +122,30 @@ class Daemon:
             robot.start()
         await self.manager.start()
 
-    async def close(self) -> None:
-        await self.manager.close()
+    async def close(self, timeout_s: float = 5.0) -> None:
+        """Everything down in order, within about ``timeout_s``: jobs stopped and recorded, links, emulators, store."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+
+        def left(share: float = 1.0) -> float:
+            return max((deadline - loop.time()) * share, 0.05)
+
+        if self._warming is not None:
+            self._warming.cancel()
+        await self.manager.close(left(0.7))
         for robot in self.robots.values():
             await robot.close()
-        for port in self.ports.values():
-            await port.close()
+        closing = [asyncio.ensure_future(port.close()) for port in self.ports.values()]
+        if closing:
+            _, stuck = await asyncio.wait(closing, timeout=left())
+            for task in stuck:  # a device that hangs is left behind: its threads do not keep the process
+                task.cancel()
         for emulator in self.emulators.values():
             emulator.stop()
-        for task in self._emulator_tasks:
-            with contextlib.suppress(Exception):
-                await task
+        if self._emulator_tasks:
+            _, stuck = await asyncio.wait(self._emulator_tasks, timeout=left())
+            for task in stuck:
+                task.cancel()
         self.store.close()
 
 

@@ -68,8 +68,9 @@ class _DaemonCollector(Collector):
             connected.add_metric([name], 1.0 if r.connected else 0.0)
             segments.add_metric([name], stats.segments_sent)
             retransmits.add_metric([name], stats.retransmissions)
-            for kind, value in (("crc", link.crc_errors), ("decode", link.decode_errors), ("timeout", stats.timeouts),
-                                ("nack", stats.nacks), ("reconnect", link.reconnects)):  # fmt: skip
+            for kind, value in (("crc", link.crc_errors), ("decode", link.decode_errors), ("garbled", link.garbled),
+                                ("timeout", stats.timeouts), ("nack", stats.nacks),
+                                ("reconnect", link.reconnects)):  # fmt: skip
                 errors.add_metric([name, kind], value)
             frames.add_metric([name, "sent"], link.frames_sent)
             frames.add_metric([name, "received"], link.frames_received)

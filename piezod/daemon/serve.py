@@ -1,11 +1,13 @@
 """``piezod serve``: the daemon with its REST API, as systemd runs it.
 
-Order matters. The daemon starts first (store, links, robots); uvicorn then binds the port;
-only once it is bound does systemd hear READY=1 (uvicorn runs lifespan startup before it
-binds, so readiness is signalled after ``server.started``). WATCHDOG=1 comes from a task on
-the event loop, so a hung loop stops it and systemd restarts the service. On SIGTERM or
-SIGINT, uvicorn stops accepting requests, systemd hears STOPPING=1, running jobs are
-stopped on their boards (STOP, never a robot left moving) and recorded, and the process exits.
+Order matters. The daemon starts first (store, robots; links open in the background, so an
+adapter that is missing does not hold the start); uvicorn then binds the port; only once it
+is bound does systemd hear READY=1 (uvicorn runs lifespan startup before it binds, so
+readiness is signalled after ``server.started``). WATCHDOG=1 comes from a task on the event
+loop, so a hung loop stops it and systemd restarts the service. SIGTERM and SIGINT are
+honoured from the first moment, in every state, within about 2 s: uvicorn stops accepting
+requests, systemd hears STOPPING=1, running jobs are stopped on their boards (STOP, never a
+robot left moving) and recorded, and the process exits.
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ import logging
 import signal
 import socket
 import sys
-from collections.abc import Iterator
+from collections.abc import Coroutine, Iterator
 from pathlib import Path
+from typing import Any
 
 import uvicorn
 
@@ -31,6 +34,11 @@ from piezod.daemon.systemd import SystemdNotifier, watchdog_interval_s
 from piezod.errors import ConfigError
 
 log = logging.getLogger(__name__)
+
+#: from SIGTERM, how long the robots' STOP, the links and the store may take to close
+SHUTDOWN_S = 1.2
+#: how long open HTTP requests may take to finish once a stop is asked
+GRACEFUL_HTTP_S = 0.3
 
 
 def is_loopback(host: str) -> bool:
@@ -50,7 +58,7 @@ async def serve(
     state_dir: Path | None = None,
     api_key: str | None = None,
 ) -> None:
-    """Run until SIGTERM/SIGINT.
+    """Run until SIGTERM/SIGINT, which are honoured in every state within ``SHUTDOWN_S`` (plus uvicorn's grace).
 
     Raises:
         ConfigError: listening beyond loopback without an API key, and other unusable settings.
@@ -65,11 +73,24 @@ async def serve(
             "or listen on 127.0.0.1"
         )
     notifier = SystemdNotifier.from_environment()
+    loop = asyncio.get_running_loop()
+    stop_requested = asyncio.Event()
+    server: _Server | None = None
     daemon = Daemon(config, state_dir=state_dir)
-    await daemon.start()
+
+    def stop() -> None:  # from the first moment: a stop while the daemon starts is a stop too
+        stop_requested.set()
+        daemon.manager.bus.close()  # event streams end, so uvicorn need not wait for them
+        if server is not None:
+            server.request_exit()
+
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(signum, stop)
     try:
+        if not await _unless_stopped(daemon.start(), stop_requested):
+            log.info("piezod: stopped while starting")
+            return
         app = create_app(daemon, api_key=api_key, max_body_bytes=config.daemon.max_body_bytes)
-        # open event streams never end by themselves: after 3 s uvicorn closes them
         server = _Server(
             uvicorn.Config(
                 app,
@@ -78,21 +99,16 @@ async def serve(
                 log_config=None,
                 lifespan="off",
                 access_log=False,
-                timeout_graceful_shutdown=3,
+                # open requests get this long once a stop is asked (typed int, used as asyncio.timeout's delay)
+                timeout_graceful_shutdown=GRACEFUL_HTTP_S,  # type: ignore[arg-type]
             )
         )
-        loop = asyncio.get_running_loop()
-
-        def stop() -> None:
-            daemon.manager.bus.close()  # event streams end, so uvicorn need not wait for them
-            server.request_exit()
-
-        for signum in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(signum, stop)
         serving = asyncio.ensure_future(server.serve())
-        while not server.started and not serving.done():
+        while not server.started and not serving.done() and not stop_requested.is_set():
             await asyncio.sleep(0.01)
-        if serving.done():  # it could not bind: say why, in one line
+        if stop_requested.is_set():
+            server.request_exit()
+        if serving.done() and not server.started:  # it could not bind: say why, in one line
             serving.result()
             raise ConfigError(f"cannot listen on {host}:{port} (see the message above)")
         bound = _bound_port(server) or port
@@ -122,9 +138,24 @@ async def serve(
         if notifier is not None:
             notifier.stopping("stopping the robots")
         log.info("piezod: stopping the robots and closing")
-        await daemon.close()
+        await daemon.close(SHUTDOWN_S)
         if notifier is not None:
             notifier.close()
+
+
+async def _unless_stopped(starting: Coroutine[Any, Any, None], stop_requested: asyncio.Event) -> bool:
+    """Run ``starting`` unless a stop comes first (then it is cancelled): True if it finished."""
+    task = asyncio.ensure_future(starting)
+    stopping = asyncio.ensure_future(stop_requested.wait())
+    await asyncio.wait({task, stopping}, return_when=asyncio.FIRST_COMPLETED)
+    stopping.cancel()
+    if task.done():
+        task.result()  # raise what the start raised
+        return True
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError, Exception):
+        await task
+    return False
 
 
 class _Server(uvicorn.Server):

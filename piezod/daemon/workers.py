@@ -20,6 +20,7 @@ from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
 from piezod.errors import OffloadError
+from piezod.threads import in_daemon_thread
 
 T = TypeVar("T")
 
@@ -61,7 +62,8 @@ class ChildPool:
             child = self._context.Process(
                 target=_child_main, args=(sender, function, args, kwargs, on_progress is not None), daemon=True
             )
-            starting = asyncio.ensure_future(asyncio.to_thread(child.start))  # the forkserver may be starting
+            # the forkserver may be starting (a second of imports): in a thread that cannot hold the exit
+            starting = asyncio.ensure_future(in_daemon_thread(child.start))
             try:
                 try:
                     await asyncio.shield(starting)

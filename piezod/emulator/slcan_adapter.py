@@ -10,11 +10,14 @@ status flags, ``Z`` timestamps, ``t``/``T`` standard/extended frames, ``r``/``R`
 
 from __future__ import annotations
 
+import random
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 from firmware_protocol import Direction, RemoteProtocolError, decode_can
 from firmware_protocol.can_codec import BROADCAST_NODE, NODE_MASK
+from piezod.errors import InputError
 from piezod.links.base import Frame, Link
 from piezod.links.pty import PtyPort
 
@@ -32,19 +35,48 @@ class SlcanAdapterLink(Link):
 
     kind = "slcan-adapter"
 
-    def __init__(self, *, node_ids: Iterable[int] | None = None, name: str = "slcan-adapter", **options: Any) -> None:
+    def __init__(
+        self,
+        *,
+        node_ids: Iterable[int] | None = None,
+        name: str = "slcan-adapter",
+        alias: str | Path | None = None,
+        garble: float = 0.0,
+        garble_seed: int = 0,
+        **options: Any,
+    ) -> None:
         super().__init__(name, **options)
+        if not 0.0 <= garble <= 1.0:
+            raise InputError(f"garble must be from 0 to 1, not {garble!r}", field="garble")
         self.node_ids = set(node_ids) if node_ids is not None else None
-        self._pty = PtyPort(self._bytes_arrived)
+        self._pty = PtyPort(self._bytes_arrived, alias=alias)
         self._line = bytearray()
         self.channel_open = False
         self.listen_only = False
         self.bitrate = 500_000
         self.timestamps = False
+        self.garble = garble  # the chance that a line to the host gets a byte that is not ASCII (a bad USB cable)
+        self.garbled = 0
+        self._garble_rng = random.Random(garble_seed)
 
     @property
     def path(self) -> str | None:
         return self._pty.path
+
+    def send_raw(self, data: bytes) -> None:
+        """Bytes to the host exactly as given: what a bad cable or a confused adapter sends."""
+        self._pty.write(data)
+
+    def unplug(self) -> None:
+        """The adapter is pulled out: its host's port fails; the board on the bus behind it carries on."""
+        self._pty.unplug()
+        self.channel_open = False
+
+    def plug(self) -> str:
+        """Plugged back in: a new pty under the same alias, its CAN channel closed until the host opens it."""
+        self._line.clear()
+        self.channel_open = False
+        return self._pty.plug()
 
     async def _open_transport(self) -> None:
         self._pty.open()
@@ -132,5 +164,10 @@ class SlcanAdapterLink(Link):
         line = f"t{arbitration_id:03X}{len(data)}{data.hex().upper()}".encode("ascii")
         if self.timestamps:
             line += b"0000"
+        if self.garble and self._garble_rng.random() < self.garble:
+            damaged = bytearray(line)
+            damaged[self._garble_rng.randrange(len(damaged))] = self._garble_rng.randrange(0x80, 0x100)
+            line = bytes(damaged)
+            self.garbled += 1
         self._pty.write(line + OK)
         self.stats.bytes_sent += len(line) + 1

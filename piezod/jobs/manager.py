@@ -116,20 +116,31 @@ class JobManager:
             slot.worker = loop.create_task(self._work(name, slot), name=f"jobs of {name}")
         return recovered
 
-    async def close(self, grace_s: float = 5.0) -> None:
-        """Stop taking jobs; stop running ones on their boards (they end ``interrupted``); then the workers."""
+    async def close(self, timeout_s: float = 5.0) -> None:
+        """Stop taking jobs; stop running ones on their boards (they end ``interrupted``); then the workers.
+
+        Within about ``timeout_s``: a board that does not confirm its STOP in time (or cannot be
+        reached) has its job recorded as interrupted all the same.
+        """
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
         self._closing = True
         for live in self.live.values():
             if live.planning is not None:
                 live.planning.cancel()  # its job goes back to the queue
         for slot in self.slots.values():
             slot.wakeup.set()
-            if slot.robot.busy:
-                with contextlib.suppress(BoardError):
-                    await slot.robot.stop("the daemon was stopped", outcome=Outcome.INTERRUPTED)
+        busy = [slot.robot for slot in self.slots.values() if slot.robot.busy]
+        if busy:
+            stopping = [slot_robot.stop("the daemon was stopped", outcome=Outcome.INTERRUPTED) for slot_robot in busy]
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(timeout_s / 2):
+                    await asyncio.gather(*stopping, return_exceptions=True)  # BoardError: recorded below anyway
+            for robot in busy:
+                robot.abandon_job("the daemon was stopped")
         workers = [slot.worker for slot in self.slots.values() if slot.worker is not None]
         if workers:
-            _, pending = await asyncio.wait(workers, timeout=grace_s)
+            _, pending = await asyncio.wait(workers, timeout=max(deadline - loop.time(), 0.05))
             for worker in pending:
                 worker.cancel()
             for worker in workers:

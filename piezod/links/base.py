@@ -42,6 +42,7 @@ class LinkStats:
     bytes_received: int = 0
     decode_errors: int = 0  # frames that arrived but were not valid messages
     crc_errors: int = 0
+    garbled: int = 0  # lines from a serial-port CAN adapter (slcan) that were not frames at all
     dropped_by_faults: int = 0
     corrupted_by_faults: int = 0
     duplicated_by_faults: int = 0
@@ -51,6 +52,21 @@ class LinkStats:
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
+
+
+def os_reason(err: BaseException) -> str:
+    """What the operating system said, from the OSError somewhere under ``err`` ('No such file or directory').
+
+    The libraries beneath wrap it (pyserial in SerialException, python-can in CanError), each
+    adding its own words and the path again; people need the system's sentence.
+    """
+    reason = str(err)
+    seen: BaseException | None = err
+    while seen is not None:  # the innermost one: pyserial's SerialException is an OSError that quotes it
+        if isinstance(seen, OSError) and seen.strerror:
+            reason = seen.strerror
+        seen = seen.__cause__ or seen.__context__
+    return reason
 
 
 Frame = Any  # what a transport carries: (arbitration id, data) on CAN, bytes on serial, a message in memory
@@ -88,6 +104,7 @@ class Link(ABC):
         self._recorder: TrafficRecorder | None = None
         self._opened_once = False
         self._pending: set[asyncio.Task[None]] = set()
+        self._closing_after_loss: asyncio.Task[None] | None = None
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name} {'open' if self._open else 'closed'}>"
@@ -100,6 +117,8 @@ class Link(ABC):
         """Open the transport (idempotent); after the link was lost, this reconnects."""
         if self._open:
             return
+        if self._closing_after_loss is not None:
+            await self._closing_after_loss  # what the lost transport held is released first
         self._queue = asyncio.Queue()
         self._failure = None
         await self._open_transport()
@@ -111,6 +130,8 @@ class Link(ABC):
         self._open = True
 
     async def close(self) -> None:
+        if self._closing_after_loss is not None:
+            await self._closing_after_loss
         if not self._open and self._recorder is None:
             return
         self._open = False
@@ -258,6 +279,10 @@ class Link(ABC):
             raise item
         return item
 
+    def abandon(self, reason: str) -> None:
+        """Treat the link as lost (its user saw it fail): receivers get LinkLostError, ``open()`` starts afresh."""
+        self._lost(LinkLostError(f"link {self.name}: {reason}"))
+
     # --- for subclasses ------------------------------------------------------------------------
 
     def _deliver(self, node_id: int, message: Message) -> None:
@@ -276,14 +301,15 @@ class Link(ABC):
         failure.__cause__ = err if failure is not err else None
         self._failure = failure
         self._queue.put_nowait(failure)
-        # release the transport; the next open() starts afresh
-        task = asyncio.get_running_loop().create_task(self._close_after_loss())
-        self._pending.add(task)
-        task.add_done_callback(self._pending.discard)
+        # release the transport; the next open() waits for that and starts afresh
+        self._closing_after_loss = asyncio.get_running_loop().create_task(self._close_after_loss())
 
     async def _close_after_loss(self) -> None:
-        with contextlib.suppress(Exception):  # the device is gone: closing what is left may fail too
-            await self._close_transport()
+        try:
+            with contextlib.suppress(Exception):  # the device is gone: closing what is left may fail too
+                await self._close_transport()
+        finally:
+            self._closing_after_loss = None
 
     def _check_usable(self) -> None:
         if self._failure is not None:

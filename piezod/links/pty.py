@@ -12,6 +12,7 @@ import contextlib
 import os
 import tty
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from firmware_protocol import SerialDecoder
@@ -22,11 +23,18 @@ from piezod.links.serial_link import SerialFraming
 
 
 class PtyPort:
-    """A raw pseudo-terminal on the loop: bytes from the slave to ``on_data``, ``write`` to it."""
+    """A raw pseudo-terminal on the loop: bytes from the slave to ``on_data``, ``write`` to it.
 
-    def __init__(self, on_data: Callable[[bytes], None]) -> None:
+    With an ``alias``, the slave is also reachable as that path (a symlink, as udev's
+    /dev/serial/by-id names are). ``unplug()`` takes the pty away as a pulled USB device goes
+    (its host's reads fail, the alias disappears); ``plug()`` brings a new one back under the alias.
+    """
+
+    def __init__(self, on_data: Callable[[bytes], None], *, alias: str | Path | None = None) -> None:
         self.on_data = on_data
+        self.alias = Path(alias) if alias is not None else None
         self.path: str | None = None
+        self.is_plugged = False
         self._master: int | None = None
         self._slave: int | None = None
         self._pending = bytearray()
@@ -45,7 +53,27 @@ class PtyPort:
         # Keeping the slave open ourselves means a client that closes it (and opens it
         # again) never makes the master read fail with EIO.
         self._loop.add_reader(master, self._readable)
+        if self.alias is not None:
+            staged = self.alias.with_name(f".{self.alias.name}.{os.getpid()}")
+            with contextlib.suppress(FileNotFoundError):
+                staged.unlink()
+            try:
+                staged.symlink_to(self.path)
+                staged.replace(self.alias)  # atomic: the alias never names a missing pty
+            except OSError as err:
+                self.close()
+                raise LinkError(f"cannot make {self.alias} name the pty {self.path}: {err}") from err
+        self.is_plugged = True
         return self.path
+
+    def unplug(self) -> None:
+        """Take the pty away: the host's next read fails, and the alias is gone until ``plug()``."""
+        self.close()
+
+    def plug(self) -> str:
+        """A new pty, under the same alias."""
+        self._pending.clear()
+        return self.open()
 
     def _readable(self) -> None:
         assert self._master is not None
@@ -60,6 +88,8 @@ class PtyPort:
 
     def write(self, data: bytes) -> None:
         if self._master is None:
+            if self.alias is not None and not self.is_plugged:
+                return  # unplugged: nothing hears it, as on a bus without its adapter
             raise LinkLostError("the pseudo-terminal is closed")
         if self._pending:
             self._pending += data
@@ -89,6 +119,10 @@ class PtyPort:
             self._loop.remove_writer(self._master)
 
     def close(self) -> None:
+        self.is_plugged = False
+        if self.alias is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self.alias.unlink()
         if self._master is not None and self._loop is not None:
             self._loop.remove_reader(self._master)
             self._loop.remove_writer(self._master)
@@ -97,22 +131,33 @@ class PtyPort:
                 with contextlib.suppress(OSError):
                     os.close(fd)
         self._master = self._slave = None
+        self._pending.clear()
 
 
 class PtySerialLink(SerialFraming, Link):
-    """A board's serial link on a new pty: the host opens ``path`` with pyserial."""
+    """A board's serial link on a new pty: the host opens ``path`` (or ``alias``) with pyserial."""
 
     kind = "serial-pty"
 
-    def __init__(self, *, side: str = "board", name: str = "serial-pty", **options: Any) -> None:
+    def __init__(
+        self, *, side: str = "board", name: str = "serial-pty", alias: str | Path | None = None, **options: Any
+    ) -> None:
         super().__init__(name, **options)
         self.side = side
         self._decoder = SerialDecoder()
-        self._pty = PtyPort(self._bytes_arrived)
+        self._pty = PtyPort(self._bytes_arrived, alias=alias)
 
     @property
     def path(self) -> str | None:
         return self._pty.path
+
+    def unplug(self) -> None:
+        """The USB cable is pulled: the host's port fails; the board behind it carries on (see PtyPort)."""
+        self._pty.unplug()
+
+    def plug(self) -> str:
+        self._decoder = SerialDecoder()
+        return self._pty.plug()
 
     async def _open_transport(self) -> None:
         self._decoder = SerialDecoder()

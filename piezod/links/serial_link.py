@@ -17,7 +17,8 @@ from typing import Any
 from firmware_protocol import Direction, Message, SerialDecoder, encode_serial
 from firmware_protocol.serial_framing import RESYNC
 from piezod.errors import LinkError, LinkLostError
-from piezod.links.base import Frame, Link
+from piezod.links.base import Frame, Link, os_reason
+from piezod.threads import in_daemon_thread
 
 
 class SerialFraming:
@@ -82,9 +83,9 @@ class SerialLink(SerialFraming, Link):
         if self.exclusive and self.url.split("://")[0] not in ("loop", "socket", "rfc2217", "spy", "alt", "hwgrep"):
             options["exclusive"] = True
         try:
-            self._port = await loop.run_in_executor(None, lambda: serial.serial_for_url(self.url, **options))
+            self._port = await in_daemon_thread(lambda: serial.serial_for_url(self.url, **options), discard=_close)
         except (serial.SerialException, OSError, ValueError) as err:
-            raise LinkError(f"cannot open serial port {self.url!r}: {err}") from err
+            raise LinkError(f"cannot open {self.url}: {os_reason(err)}") from err
         self._decoder = SerialDecoder()
         self._stop.clear()
         self._outgoing = queue.SimpleQueue()
@@ -129,9 +130,8 @@ class SerialLink(SerialFraming, Link):
         self._stop.set()
         self._outgoing.put(None)
         port, self._port = self._port, None
-        loop = asyncio.get_running_loop()
         for thread in self._threads:
-            await loop.run_in_executor(None, thread.join, 1.0)
+            await asyncio.to_thread(thread.join, 0.5)  # with a timeout: never stuck
         self._threads = []
         if port is not None:
             with contextlib.suppress(Exception):  # the device may be gone already
@@ -142,3 +142,8 @@ class SerialLink(SerialFraming, Link):
             raise LinkLostError(f"link {self.name} has no port")
         self._outgoing.put(frame)
         self.stats.bytes_sent += len(frame)
+
+
+def _close(port: Any) -> None:
+    """A port opened after nobody waited for it any more: released at once."""
+    port.close()

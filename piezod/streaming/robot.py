@@ -58,13 +58,14 @@ log = logging.getLogger(__name__)
 # Frames a robot sends before it lets the event loop run others: a full credit window of 128
 # segments in one go kept the loop for tens of ms (GET p99 78 ms in bench/api_bench.py).
 SEND_BURST = 16
+#: the shortest a robot's task waits for its next deadline
+MIN_WAIT_S = 0.001
 
 
 @dataclass(frozen=True)
 class StreamConfig:
     connect_timeout_s: float = 3.0  # a job waits this long for an unconnected board
     command_timeout_s: float = 2.0  # STOP, HOLD, RESUME, CLEAR_FAULT must be confirmed within this
-    reconnect_interval_s: float = 0.5  # how often a lost link is reopened
     progress_interval_s: float = 0.2  # how often a running stream reports progress
     start_after_s: float = 0.005  # START once this much excitation is queued (or the job is all sent)
     host: HostConfig = field(default_factory=HostConfig)
@@ -101,13 +102,17 @@ class Robot:
     def start(self) -> None:
         """Connect and keep the board's watchdog fed, in a task of its own."""
         loop = asyncio.get_running_loop()
-        if self.port.link.is_open:
+        if self.port.is_up:
             self.session.connect(loop.time())
         self._task = loop.create_task(self._drive(), name=f"robot {self.name}")
 
-    async def close(self) -> None:
+    def abandon_job(self, reason: str) -> None:
+        """End the job being streamed, if any, as ``interrupted``, without the board's word (it cannot be had)."""
         if self._job is not None:
-            self._end(Outcome.INTERRUPTED, "the daemon is shutting down")
+            self._end(Outcome.INTERRUPTED, reason)
+
+    async def close(self) -> None:
+        self.abandon_job("the daemon is shutting down")
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -136,7 +141,7 @@ class Robot:
     @property
     def problem(self) -> str:
         """Why the robot cannot take a job, if that is known: an incompatible board, a link that is down."""
-        return self._incompatible or (self.port.last_error if not self.session.ready else "")
+        return self._incompatible or (self.port.problem if not self.session.ready else "")
 
     async def wait_connected(self, timeout_s: float | None = None) -> None:
         """Wait for the handshake; raises BoardUnavailableError or BoardIncompatibleError."""
@@ -147,7 +152,7 @@ class Robot:
             async with asyncio.timeout(timeout_s):
                 await self._connected.wait()
         except TimeoutError:
-            detail = self.port.last_error or "it does not answer"
+            detail = self.port.problem or "it does not answer"
             raise BoardUnavailableError(
                 f"robot {self.name}: no board at node {self.node_id} on {self.port.link.name} ({detail})"
             ) from None
@@ -251,9 +256,14 @@ class Robot:
     async def _drive(self) -> None:
         loop = asyncio.get_running_loop()
         while True:
+            if not self.port.is_up:
+                # nothing can be sent: wait for the port to bring the link back (it wakes us), not for a deadline
+                self._wakeup.clear()
+                await self._wakeup.wait()
+                continue
             now = loop.time()
             self._handle(self.session.tick(now), now)
-            if self.session.state is HostState.LOST and self.port.link.is_open:
+            if self.session.state is HostState.LOST:
                 self.session.connect(now)  # keep asking; the board answers when it is back
             self._fill(now)
             self._wakeup.clear()
@@ -271,12 +281,14 @@ class Robot:
             deadline = self.session.next_deadline()
             if job is not None and job.on_progress is not None:
                 deadline = min(deadline, job.next_progress)
-            timeout = max(deadline - loop.time(), 0.0)
-            if timeout > 0 and not self._wakeup.is_set():
+            if self._wakeup.is_set():
+                await asyncio.sleep(0)  # more to do at once; others still get their turn
+                continue
+            # never less than MIN_WAIT_S: a deadline that is already due must not turn this into a busy loop
+            with contextlib.suppress(TimeoutError):
                 # asyncio.timeout, not wait_for: 3.11's wait_for can swallow a cancellation
-                with contextlib.suppress(TimeoutError):
-                    async with asyncio.timeout(timeout):
-                        await self._wakeup.wait()
+                async with asyncio.timeout(max(deadline - loop.time(), MIN_WAIT_S)):
+                    await self._wakeup.wait()
 
     def _fill(self, now: float) -> None:
         job = self._job
@@ -293,11 +305,10 @@ class Robot:
         self._wakeup.set()
 
     def _link_down(self, reason: str) -> None:
-        if self._job is not None:
-            self._end(Outcome.INTERRUPTED, f"link lost: {reason}")
+        now = asyncio.get_running_loop().time()
+        self._handle(self.session.link_lost(reason, now), now)  # the job, if any, ends interrupted
         self._connected.clear()
         self.needs_stop = True
-        self._note_change()
         self._wakeup.set()
 
     def _link_up(self, now: float) -> None:

@@ -305,3 +305,29 @@ def test_next_deadline_tells_when_to_tick() -> None:
     deadline = t.host.next_deadline()
     assert t.now <= deadline <= t.now + 0.2
     assert t.board.next_deadline() <= t.now + 0.2
+
+
+def test_a_lost_session_has_no_deadline_until_it_connects_again() -> None:
+    """A deadline in the past while nothing can be done made the daemon's robot task a busy loop."""
+    t = Transfer.create(host=HostConfig(board_silence_s=0.5))
+    t.connect()
+    t.link.faults.drop = 1.0
+    assert t.run_until(lambda: t.host.state is HostState.LOST, 2.0)
+    later = t.now + 10.0
+    assert t.host.tick(later) == [] and t.host.outgoing() == []
+    assert t.host.next_deadline() == float("inf")
+    t.host.connect(later)
+    assert later < t.host.next_deadline() < later + 1.0
+
+
+def test_the_transport_going_away_loses_the_session_at_once_and_keeps_an_estop_for_later() -> None:
+    t = Transfer.create()
+    t.connect()
+    t.stream(10, duration_us=100_000, timeout_s=0.02)
+    t.host.estop(t.now)
+    t.host.outgoing()  # it never got out: the adapter was pulled at that moment
+    events = t.host.link_lost("the adapter went away", t.now)
+    assert [type(e) for e in events] == [LinkLost, StreamAborted] and t.host.state is HostState.LOST
+    assert t.host.link_lost("again", t.now) == []
+    t.host.connect(t.now)
+    assert t.run_until(lambda: t.board.state is BoardState.ESTOP, 2.0)  # repeated once connected again

@@ -81,7 +81,7 @@ async def rig(
     )
     serving = asyncio.ensure_future(emulator.run())
     await emulator.started.wait()
-    port = Port(host_link, reconnect_interval_s=0.1)
+    port = Port(host_link, retry_first_s=0.1)
     robot = Robot("r1", port, node_id, calibration, config)
     await port.start()
     robot.start()
