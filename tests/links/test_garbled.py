@@ -24,7 +24,7 @@ async def test_one_byte_that_is_not_utf8_is_skipped_and_the_link_lives_on(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     path = tmp_path / "ttyACM-stage"
-    async with adapter_at(path) as (emulator, adapter), robot_on(path) as robot:
+    async with adapter_at(path) as (_, adapter), robot_on(path) as robot:
         await until(lambda: robot.connected, 5.0)
         link = robot.port.link
         adapter.send_raw(b"t12\xb2\r")  # the byte, then a line that is ASCII but no frame
