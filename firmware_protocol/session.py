@@ -128,12 +128,25 @@ class BoardReset(Event):
     new_boot_id: int
 
 
+class AbortCause(enum.Enum):
+    """Why a stream was aborted: what an application chooses a job's outcome from (``reason`` is for people)."""
+
+    STOPPED = "stopped"  # a STOP the board confirmed cleared its queue
+    ESTOP = "estop"  # the board is in ESTOP (an ESTOP from any source)
+    FAULT = "fault"  # the board faulted (a FAULT message, or its STATUS shows FAULT)
+    REJECTED = "rejected"  # the board refused a segment
+    RESET = "reset"  # the board restarted: what was in flight is gone
+    LINK_LOST = "link lost"  # the board went silent, or the transport went away
+    HOST = "host"  # the application aborted it (``abort_stream``)
+
+
 @dataclass(frozen=True)
 class StreamAborted(Event):
     """Segments handed to the session will not all be executed; ``next_seq`` is where sending resumes."""
 
     reason: str
     next_seq: int
+    cause: AbortCause = AbortCause.HOST
 
 
 @dataclass(frozen=True)
@@ -373,7 +386,7 @@ class HostSession:
 
     def abort_stream(self, reason: str, now: float) -> list[Event]:
         """Forget the segments in flight (the board has cleared or will clear its queue)."""
-        return self._abort(reason, now)
+        return self._abort(reason, now, AbortCause.HOST)
 
     def link_lost(self, reason: str, now: float) -> list[Event]:
         """The transport is gone (an unplugged adapter): the board is unreachable until ``connect()`` again.
@@ -476,7 +489,8 @@ class HostSession:
             events.append(Executed(status.done_seq))
         stopped = (BoardState.ESTOP, BoardState.FAULT)
         if status.state in stopped and (previous is None or previous.state not in stopped or self._in_flight):
-            events += self._abort(f"the board is in {status.state.name}", now)
+            cause = AbortCause.ESTOP if status.state is BoardState.ESTOP else AbortCause.FAULT
+            events += self._abort(f"the board is in {status.state.name}", now, cause)
 
     def _on_position(self, position: Position, now: float, events: list[Event]) -> None:
         self.position = position
@@ -485,7 +499,7 @@ class HostSession:
     def _on_fault(self, fault: Fault, now: float, events: list[Event]) -> None:
         self._note_boot(fault.boot_id, now, events)
         events.append(BoardFaulted(fault))
-        events += self._abort(f"board fault {fault.code.name}", now)
+        events += self._abort(f"board fault {fault.code.name}", now, AbortCause.FAULT)
 
     def _on_ack(self, ack: Ack, now: float, events: list[Event]) -> None:
         if not self._boot_matches(ack.boot_lo, now):
@@ -496,7 +510,7 @@ class HostSession:
             done = self._commands.popleft()
             events.append(CommandConfirmed(type(done.message), done.counter))
             if isinstance(done.message, Stop):
-                events += self._abort("STOP cleared the board's queue", now)
+                events += self._abort("STOP cleared the board's queue", now, AbortCause.STOPPED)
         if self._acked_seq is None:
             # the first ACK after connecting or an abort tells where the board's sequence stands
             self._acked_seq = ack.seq
@@ -537,7 +551,7 @@ class HostSession:
         events.append(Rejected(nack))
         if nack.reason is NackReason.VERSION:
             self.state = HostState.INCOMPATIBLE
-        events += self._abort(f"the board refused segment {nack.ref}: {nack.reason.name}", now)
+        events += self._abort(f"the board refused segment {nack.ref}: {nack.reason.name}", now, AbortCause.REJECTED)
 
     # --- helpers -----------------------------------------------------------------------------------
 
@@ -582,7 +596,8 @@ class HostSession:
             events.append(BoardReset(old, boot_id))
             # Never resend into the new boot: what was in flight is gone, and the new boot
             # numbers from its own start. Learn its state afresh.
-            events += self._abort(f"board {self.node_id} reset (boot id {old:#06x} → {boot_id:#06x})", now)
+            reason = f"board {self.node_id} reset (boot id {old:#06x} → {boot_id:#06x})"
+            events += self._abort(reason, now, AbortCause.RESET)
             self._commands.clear()
             self._command_counter = None
             self.connect(now)
@@ -596,13 +611,13 @@ class HostSession:
             self._request_info(now)
         return False
 
-    def _abort(self, reason: str, now: float) -> list[Event]:
+    def _abort(self, reason: str, now: float, cause: AbortCause) -> list[Event]:
         self._in_flight.clear()
         self._rto_timer = None
         next_seq = self._next_seq
         self._acked_seq = None  # resume from the board's own count, learnt from its next ACK
         self._request_status(now)
-        return [StreamAborted(reason, next_seq)]
+        return [StreamAborted(reason, next_seq, cause)]
 
     def _lose(self, reason: str, now: float) -> list[Event]:
         self.state = HostState.LOST
@@ -610,7 +625,7 @@ class HostSession:
         self._in_flight.clear()
         self._rto_timer = None
         self._acked_seq = None
-        return [LinkLost(reason), StreamAborted(reason, self._next_seq)]
+        return [LinkLost(reason), StreamAborted(reason, self._next_seq, AbortCause.LINK_LOST)]
 
     def _window_closed_empty(self) -> bool:
         """No credit, and nothing in flight whose ACK could bring some: only a lost ACK explains it."""

@@ -2,12 +2,14 @@
 
     PiezodError
     ├── InputError                 the caller gave something unusable (the API maps it to 4xx)
+    │   ├── TooMuchWorkError       it asks for more computing than one request may have
     │   ├── ExpressionError        an expression string that cannot be parsed or is not allowed
     │   ├── CurveError             a curve that violates the method's requirements
     │   ├── ParameterError         a planning parameter out of range (ε, α, m, s, start, ...)
     │   └── ConfigError            the daemon's configuration file is unusable
     ├── PlanningError              the planner could not do its work (for example, too large)
     ├── OffloadError               a worker process (planning, plots) died or could not answer
+    │   └── WorkTimeoutError       it worked longer than its time limit, and was killed
     ├── LinkError                  a link to a driver board failed or was misused
     │   ├── LinkClosedError        the link is closed (or was closed while waiting)
     │   ├── LinkLostError          the device went away: unplugged, port closed, bus error
@@ -57,12 +59,24 @@ class ConfigError(InputError):
     """The daemon's configuration cannot be used; the message names the file and the setting."""
 
 
+class TooMuchWorkError(InputError):
+    """The request would take longer to check or plan than one request may (``request_timeout_s``)."""
+
+
 class PlanningError(PiezodError):
     """The planner could not complete its work for a reason other than bad input."""
 
 
 class OffloadError(PiezodError):
     """A child process doing CPU-bound work for the daemon died or could not send its result back."""
+
+
+class WorkTimeoutError(OffloadError, TimeoutError):
+    """A worker process was still working when its time limit (``limit_s``) passed, and was killed."""
+
+    def __init__(self, message: str, *, limit_s: float) -> None:
+        super().__init__(message)
+        self.limit_s = limit_s
 
 
 class LinkError(PiezodError):

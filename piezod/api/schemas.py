@@ -97,26 +97,52 @@ class LinkStatsOut(BaseModel):
     rtt_ms: float | None
 
 
+class CalibrationOut(BaseModel):
+    """How the robot moves, as the daemon plans its segments (``[robot.calibration]`` of the configuration)."""
+
+    sectors: int = Field(description="electrode sectors m")
+    alpha_deg: float = Field(description="direction of sector 1; sector j points at α + 360°/m·(j−1)")
+    sector_angles_deg: list[float]
+    speed_um_s: list[float] = Field(description="each sector's speed at the reference excitation")
+    reference_amplitude_v: float
+    reference_frequency_hz: float
+    amplitude_v: float = Field(description="the excitation jobs use unless they say otherwise")
+    frequency_hz: int
+    speed_now_um_s: list[float] = Field(description="each sector's speed at that excitation")
+    resonance_hz: float
+    quality_factor: float
+    min_duration_us: int
+    max_duration_us: int
+    dead_time_us: int
+
+
 class RobotOut(BaseModel):
     name: str
     node_id: int
     link: str
     connected: bool
-    problem: str
+    problem: str = Field(description="why the robot cannot take a job, if that is known ('' otherwise)")
     board_state: str | None
     faults: int | None
-    queue_depth: int | None
+    queue_depth: int | None = Field(description="segments in the board's own queue")
     boot_id: int | None
     protocol: str | None
     firmware: str | None
     acked_seq: int | None
     done_seq: int | None
-    position_um: list[float]
-    board_position_um: list[float] | None
+    position_um: list[float] = Field(description="estimated: dead reckoning from the board's executed count")
+    board_position_um: list[float] | None = Field(description="as the board reports it, if it can tell")
     busy: bool
     estopped: bool
     emulated: bool
     current_job: int | None
+    queue: Literal["held", "running", "waiting", "idle"] = Field(
+        description="the robot's job queue: held after an ESTOP or a fault until POST .../queue/resume, running a "
+        "job, waiting for its robot (disconnected, faulted), or idle"
+    )
+    queue_reason: str = Field(description="why the queue is held or waiting ('' otherwise)")
+    next_job: int | None = Field(description="the queued job that would start next")
+    calibration: CalibrationOut
     link_stats: LinkStatsOut
 
 

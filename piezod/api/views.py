@@ -8,11 +8,21 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from piezod.api.schemas import JobOut, LegOut, LinkStatsOut, PlanOut, ProgressOut, RobotOut, TimingsOut
+from piezod.api.schemas import (
+    CalibrationOut,
+    JobOut,
+    LegOut,
+    LinkStatsOut,
+    PlanOut,
+    ProgressOut,
+    RobotOut,
+    TimingsOut,
+)
 from piezod.jobs.states import JobState
 from piezod.jobs.views import JobView, RobotView
 from piezod.planning.plan import Plan
-from piezod.streaming import Robot
+from piezod.planning.sectors import sector_angles_deg
+from piezod.segments import Calibration
 
 
 def job_out(view: JobView) -> JobOut:
@@ -78,6 +88,10 @@ def robot_out(view: RobotView) -> RobotOut:
         estopped=robot.is_estopped,
         emulated=view.emulated,
         current_job=view.current_job,
+        queue=view.queue,
+        queue_reason=view.queue_reason,
+        next_job=view.next_job,
+        calibration=calibration_out(robot.calibration),
         link_stats=LinkStatsOut(
             frames_sent=link.frames_sent,
             frames_received=link.frames_received,
@@ -94,17 +108,23 @@ def robot_out(view: RobotView) -> RobotOut:
     )
 
 
-def robot_brief(robot: Robot) -> dict[str, Any]:
-    """A robot's state in the shape of the ``robot`` events on GET /v1/events."""
-    state = robot.board_state
-    return {
-        "robot": robot.name,
-        "connected": robot.connected,
-        "board_state": state.name.lower() if state is not None else None,
-        "estopped": robot.estopped,
-        "link": robot.port.link.name,
-        "link_error": robot.port.last_error,
-    }
+def calibration_out(c: Calibration) -> CalibrationOut:
+    return CalibrationOut(
+        sectors=c.sectors,
+        alpha_deg=c.alpha_deg,
+        sector_angles_deg=list(sector_angles_deg(c.alpha_deg, c.sectors)),
+        speed_um_s=list(c.speeds),
+        reference_amplitude_v=c.reference_amplitude_v,
+        reference_frequency_hz=c.reference_frequency_hz,
+        amplitude_v=c.amplitude_v,
+        frequency_hz=c.frequency_hz,
+        speed_now_um_s=[c.speed(j) for j in range(1, c.sectors + 1)],
+        resonance_hz=c.resonance_hz,
+        quality_factor=c.quality_factor,
+        min_duration_us=c.min_duration_us,
+        max_duration_us=c.max_duration_us,
+        dead_time_us=c.dead_time_us,
+    )
 
 
 def plan_out(plan: Plan, summary: dict[str, Any], with_legs: bool) -> PlanOut:

@@ -253,6 +253,19 @@ def format_status(url: str, health: HealthOut, robots: Sequence[RobotOut]) -> st
             lines.append(f"{r['name']}: {'; '.join(x for x in (r['problem'], counted) if x)}")
         if r["estopped"]:
             lines.append(f"{r['name']}: estopped; `piezod clear-fault {r['name']}` releases it")
+        if r["queue"] in ("held", "waiting"):
+            lines.append(queue_line(r))
     if not robots:
         lines.append("no robots")
     return "\n".join(lines)
+
+
+def queue_line(robot: RobotOut) -> str:
+    """'stage: queue held (ESTOP by the user); job 12 would start next: `piezod queue resume stage`'."""
+    name, queue = robot["name"], robot["queue"]
+    line = f"{name}: queue {queue}" + (f" ({robot['queue_reason']})" if robot["queue_reason"] else "")
+    if robot["next_job"] is not None:
+        line += f"; job {robot['next_job']} would start next"
+    if queue == "held":
+        line += f": `piezod queue resume {name}` runs it again"
+    return line

@@ -24,6 +24,7 @@ from piezod.cli.display import (
     format_jobs,
     format_status,
     format_summary,
+    queue_line,
     state_line,
 )
 from piezod.errors import ClientError
@@ -201,7 +202,7 @@ def default_robot(client: PiezodClient) -> str:
 @_explained
 def command_submit(args: argparse.Namespace) -> int:
     body = job_body_from_args(args, sys.stdin)
-    with connect(args) as client, contextlib.ExitStack() as stream:
+    with connect(args) as client:
         if "robot" not in body:
             body["robot"] = default_robot(client)
         if args.detach:
@@ -214,16 +215,23 @@ def command_submit(args: argparse.Namespace) -> int:
                 )
             return 0
         display = JobDisplay(sys.stderr)
-        events = subscribe(client, stream, display)  # before submitting: no event of the job can be missed
-        job = client.submit(body)
-        try:
-            final = follow(client, job, events, display)
-        except KeyboardInterrupt:
-            display.clear()
-            stream.close()  # no events pile up while the user decides
-            return interrupted(client, job["id"], sys.stdin, sys.stderr)
-        finally:
-            display.clear()
+        submitted: JobOut | None = None
+        while True:  # once more after each Ctrl-C that was answered "no"
+            with contextlib.ExitStack() as stream:
+                events = subscribe(client, stream, display)  # before submitting: no event of the job can be missed
+                job = client.submit(body) if submitted is None else client.job(submitted["id"])
+                submitted = job
+                try:
+                    final = follow(client, job, events, display)
+                    break
+                except KeyboardInterrupt:
+                    display.clear()
+                    stream.close()  # no events pile up while the user decides
+                    answered = interrupted(client, job["id"], sys.stdin, sys.stderr)
+                    if answered is not None:
+                        return answered
+                finally:
+                    display.clear()
     if args.json:
         _print_json(final)
     else:
@@ -309,33 +317,55 @@ def _with_progress(job: JobOut, event: dict[str, Any]) -> JobOut:
     return cast("JobOut", {**job, "progress": progress})
 
 
-def interrupted(client: PiezodClient, job_id: int, stdin: TextIO, stderr: TextIO) -> int:
-    """Ctrl-C while following: on a terminal, ask whether to cancel; without one, never cancel, only detach."""
+def interrupted(client: PiezodClient, job_id: int, stdin: TextIO, stderr: TextIO) -> int | None:
+    """Ctrl-C while following: on a terminal the robot is held while we ask whether to cancel.
+
+    "y" cancels the job; anything else resumes it and follows on (None); a second Ctrl-C resumes
+    it and stops following. Without a terminal nobody can answer: never cancel, only detach.
+    """
     if not (stdin.isatty() and stderr.isatty()):
         stderr.write(
             f"piezod: stopped following job {job_id}; it was not cancelled and keeps running. "
             f"`piezod job {job_id}` shows it, `piezod cancel {job_id}` cancels it\n"
         )
         return EXIT_DETACHED
-    stderr.write(f"\ncancel job {job_id}? [y/N] ")
+    paused = _pause_while_asking(client, job_id)
+    standing = "paused: the robot stands still" if paused else client.job(job_id)["state"]
+    stderr.write(f"\njob {job_id} is {standing}. cancel it? [y/N] ")
     stderr.flush()
     try:
-        answer = stdin.readline()
+        answer: str | None = stdin.readline()
     except KeyboardInterrupt:
-        answer = ""
-    if answer.strip().lower() not in ("y", "yes"):
-        stderr.write(f"job {job_id} keeps running; `piezod job {job_id}` to look again\n")
+        answer = None
+    if answer is not None and answer.strip().lower() in ("y", "yes"):
+        try:
+            job = client.cancel(job_id)
+        except ClientError as err:
+            if err.status != 409:
+                raise
+            job = client.job(job_id)  # it finished meanwhile
+        if job["state"] not in FINISHED_STATES:  # a running job ends once its board confirms the STOP
+            job = _until_finished(client, job_id, JobDisplay(stderr))
+        print(format_summary(job))
+        return 0 if job["state"] == "completed" else 1
+    if paused:
+        with contextlib.suppress(ClientError):  # 409: it ended meanwhile (an ESTOP), which following shows
+            client.resume(job_id)
+    if answer is None:
+        stderr.write(f"\njob {job_id} keeps running; `piezod job {job_id}` to look again\n")
         return EXIT_DETACHED
+    stderr.write(f"job {job_id} {'resumed' if paused else 'not cancelled'}; following it again\n")
+    return None
+
+
+def _pause_while_asking(client: PiezodClient, job_id: int) -> bool:
+    """HOLD the job if it is running; False if it was not (queued, planning, paused by someone else, ended)."""
     try:
-        job = client.cancel(job_id)
+        return client.pause(job_id)["state"] == "paused"
     except ClientError as err:
-        if err.status != 409:
-            raise
-        job = client.job(job_id)  # it finished meanwhile
-    if job["state"] not in FINISHED_STATES:  # a running job ends once its board confirms the STOP
-        job = _until_finished(client, job_id, JobDisplay(stderr))
-    print(format_summary(job))
-    return 0 if job["state"] == "completed" else 1
+        if err.status is None:
+            raise  # the daemon cannot be reached: nothing to ask about
+        return client.job(job_id)["state"] == "paused"  # 409: not running; 503: paused, not stored yet
 
 
 # --- piezod jobs, piezod job ---------------------------------------------------------------------------------
@@ -439,6 +469,24 @@ def command_clear_fault(args: argparse.Namespace) -> int:
             f"{'still ESTOPPED' if robot['estopped'] else 'not estopped'}, faults {robot['faults']}"
             + (f"; {robot['problem']}" if robot["problem"] else "")
         )
+        if robot["queue"] == "held":
+            print(queue_line(robot))
+    return 0
+
+
+@_explained
+def command_queue(args: argparse.Namespace) -> int:
+    with connect(args) as client:
+        if args.action == "resume":
+            robot = client.resume_queue(args.robot)
+        elif args.action == "hold":
+            robot = client.hold_queue(args.robot)
+        else:
+            robot = client.robot(args.robot)
+    if args.json:
+        _print_json(robot)
+    else:
+        print(queue_line(robot))
     return 0
 
 
@@ -503,6 +551,17 @@ def register(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "clear-fault",
         command_clear_fault,
         "release a robot's latched ESTOP or fault",
-        "Release a robot's latched ESTOP or fault; its queue then carries on.",
+        "Release a robot's latched ESTOP or fault on its board. Its queue stays held: `piezod queue resume ROBOT` "
+        "runs it again.",
     )
     clear.add_argument("robot", metavar="ROBOT")
+    queue = add(
+        "queue",
+        command_queue,
+        "show, hold or resume a robot's job queue",
+        "A robot's queue is held after an ESTOP or a fault, so that nothing starts from wherever the robot now "
+        "stands until a person has looked: `queue resume ROBOT` runs it again (the robot must be clear of faults), "
+        "`queue hold ROBOT` holds it, `queue show ROBOT` shows it and the job that would start next.",
+    )
+    queue.add_argument("action", choices=["show", "resume", "hold"])
+    queue.add_argument("robot", metavar="ROBOT")

@@ -77,6 +77,23 @@ class LinkStatsOut(TypedDict):
     rtt_ms: float | None
 
 
+class CalibrationOut(TypedDict):
+    sectors: int
+    alpha_deg: float
+    sector_angles_deg: list[float]
+    speed_um_s: list[float]
+    reference_amplitude_v: float
+    reference_frequency_hz: float
+    amplitude_v: float
+    frequency_hz: int
+    speed_now_um_s: list[float]
+    resonance_hz: float
+    quality_factor: float
+    min_duration_us: int
+    max_duration_us: int
+    dead_time_us: int
+
+
 class RobotOut(TypedDict):
     name: str
     node_id: int
@@ -97,6 +114,10 @@ class RobotOut(TypedDict):
     estopped: bool
     emulated: bool
     current_job: int | None
+    queue: str
+    queue_reason: str
+    next_job: int | None
+    calibration: CalibrationOut
     link_stats: LinkStatsOut
 
 
@@ -223,7 +244,15 @@ class PiezodClient:
         return cast(EstopOut, self._json("POST", "/v1/estop", params=params))
 
     def clear_fault(self, robot: str) -> RobotOut:
+        """Release a latched ESTOP or fault on the board; the robot's queue stays held (``resume_queue``)."""
         return cast(RobotOut, self._json("POST", f"/v1/robots/{quote(robot, safe='')}/clear-fault"))
+
+    def resume_queue(self, robot: str) -> RobotOut:
+        """Run the robot's held queue again: its ``next_job`` starts from where the robot stands."""
+        return cast(RobotOut, self._json("POST", f"/v1/robots/{quote(robot, safe='')}/queue/resume"))
+
+    def hold_queue(self, robot: str) -> RobotOut:
+        return cast(RobotOut, self._json("POST", f"/v1/robots/{quote(robot, safe='')}/queue/hold"))
 
     @contextlib.contextmanager
     def events(self, *, read_timeout_s: float = 30.0) -> Iterator[Iterator[SseEvent]]:

@@ -14,12 +14,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import multiprocessing
+import os
 import signal
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from typing import Any, TypeVar
 
-from piezod.errors import OffloadError
+from piezod.errors import OffloadError, WorkTimeoutError
 from piezod.threads import in_daemon_thread
 
 T = TypeVar("T")
@@ -46,15 +47,24 @@ class ChildPool:
         await self.run(_nothing)
 
     async def run(
-        self, function: Callable[..., T], *args: Any, on_progress: ProgressSink | None = None, **kwargs: Any
+        self,
+        function: Callable[..., T],
+        *args: Any,
+        on_progress: ProgressSink | None = None,
+        time_limit_s: float | None = None,
+        nice_after_s: float | None = None,
+        **kwargs: Any,
     ) -> T:
         """``function(*args, **kwargs)`` in a child (with ``on_progress=`` a sink that reaches ``on_progress`` here).
 
         The function and its arguments must pickle (module-level function, plain data). What it raises
         is raised here; an exception raised by ``on_progress`` ends the task, as does cancelling the
-        awaiting task: the child is killed either way.
+        awaiting task: the child is killed either way. A child still working after ``time_limit_s``
+        is killed too. After ``nice_after_s`` a child runs at the lowest CPU priority, so that
+        whatever takes long (a request that asks too much) gives way to what is quick (everything else).
 
         Raises:
+            WorkTimeoutError: ``time_limit_s`` passed.
             OffloadError: the child died (killed from outside, out of memory) or its result did not pickle.
         """
         async with self._limit:
@@ -64,6 +74,8 @@ class ChildPool:
             )
             # the forkserver may be starting (a second of imports): in a thread that cannot hold the exit
             starting = asyncio.ensure_future(in_daemon_thread(child.start))
+            receiving: asyncio.Future[Any] | None = None
+            renice: asyncio.TimerHandle | None = None
             try:
                 try:
                     await asyncio.shield(starting)
@@ -71,28 +83,49 @@ class ChildPool:
                     with contextlib.suppress(Exception):
                         await starting  # even when cancelled: a started child is one that can be killed
                     sender.close()
-                while True:
-                    try:
-                        kind, value = await asyncio.to_thread(receiver.recv)
-                    except EOFError:
-                        await asyncio.to_thread(child.join)
-                        raise OffloadError(
-                            f"the worker process of {function.__name__} died (exit code {child.exitcode})"
-                        ) from None
-                    if kind == "progress":
-                        if on_progress is not None:
-                            on_progress(value)
-                    elif kind == "result":
-                        result: T = value
-                        return result
-                    else:
-                        raise value
+                if nice_after_s is not None and child.pid is not None:
+                    renice = asyncio.get_running_loop().call_later(nice_after_s, _lowest_priority, child.pid)
+                try:
+                    async with asyncio.timeout(time_limit_s):
+                        while True:
+                            receiving = asyncio.ensure_future(in_daemon_thread(receiver.recv))
+                            try:
+                                kind, value = await receiving
+                            except EOFError:
+                                await asyncio.to_thread(child.join)
+                                raise OffloadError(
+                                    f"the worker process of {function.__name__} died (exit code {child.exitcode})"
+                                ) from None
+                            if kind == "progress":
+                                if on_progress is not None:
+                                    on_progress(value)
+                            elif kind == "result":
+                                result: T = value
+                                return result
+                            else:
+                                raise value
+                except TimeoutError:
+                    raise WorkTimeoutError(
+                        f"{function.__name__} took longer than {time_limit_s:g} s", limit_s=time_limit_s or 0.0
+                    ) from None
             finally:
+                if renice is not None:
+                    renice.cancel()
                 if child.pid is not None:
                     if child.is_alive():
                         child.kill()
-                    await asyncio.to_thread(child.join)  # the reading thread then sees EOF and ends
+                    await asyncio.to_thread(child.join, 5.0)
+                if receiving is not None and not receiving.done():
+                    # the child is gone, so its end of the pipe: the reading thread sees EOF at once
+                    with contextlib.suppress(BaseException):
+                        async with asyncio.timeout(1.0):
+                            await asyncio.shield(receiving)
                 receiver.close()
+
+
+def _lowest_priority(pid: int) -> None:
+    with contextlib.suppress(OSError):  # it may have finished meanwhile
+        os.setpriority(os.PRIO_PROCESS, pid, 19)
 
 
 def _child_main(
@@ -120,8 +153,11 @@ def _child_main(
 def _send(sender: Connection, message: tuple[str, Any]) -> None:
     try:
         sender.send(message)
+    except OSError:
+        return  # the parent stopped waiting (cancelled, or the daemon stops): nobody to tell
     except Exception as err:  # what does not pickle: say so instead of dying silently
-        sender.send(("error", OffloadError(f"the worker's {message[0]} could not be sent back: {err!r}")))
+        with contextlib.suppress(OSError):
+            sender.send(("error", OffloadError(f"the worker's {message[0]} could not be sent back: {err!r}")))
 
 
 def _nothing() -> None:

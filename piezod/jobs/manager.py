@@ -2,10 +2,14 @@
 
 A job is accepted (and stored) by ``submit``; its robot's worker takes the oldest queued
 job, plans it (in a worker process: planning 10⁵ legs takes seconds of CPU that the event
-loop must not lose), turns the plan into segments
-lazily and streams them. Every transition and the progress go to the store as they
-happen, so a restart finds each job as it was: the store's ``recover`` marks the one that
-was running ``interrupted`` and the queue carries on.
+loop must not lose), turns the plan into segments lazily and streams them. Every transition
+and the progress go to the store as they happen (through ``jobs.records`` and its journal,
+which retries what the disk refuses), so a restart finds each job as it was: a job that was
+running is marked ``interrupted`` and the queue carries on.
+
+After an ESTOP, a board fault, or a job cut off on its board (the link lost, the board reset),
+the robot's queue is *held*: nothing more starts from wherever the robot now stands until a
+person resumes the queue (``resume_queue``); ``clear_fault`` clears the board only.
 """
 
 from __future__ import annotations
@@ -24,11 +28,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from firmware_protocol import BoardState, FaultCode
+from firmware_protocol import BoardState, seq_diff
 from piezod.daemon.events import EventBus
 from piezod.daemon.workers import ChildPool
 from piezod.errors import (
     BoardError,
+    BoardUnavailableError,
     InputError,
     JobNotFoundError,
     JobStateError,
@@ -37,26 +42,31 @@ from piezod.errors import (
     PiezodError,
     StoreError,
 )
+from piezod.jobs.journal import Journal
 from piezod.jobs.model import Job, JobEvent, JobRequest, Progress
 from piezod.jobs.prepare import check_curve, plan_job
+from piezod.jobs.records import JobRecords
 from piezod.jobs.states import JobState
-from piezod.jobs.store import JobStore
-from piezod.jobs.views import JobView, RobotView
+from piezod.jobs.store import JobStore, recovery
+from piezod.jobs.views import JobView, QueueState, RobotView
 from piezod.planning.plan import Plan, PlanStatus
 from piezod.segments import Calibration, plan_segments
 from piezod.streaming import Outcome, Robot, StreamResult
 from piezod.streaming import Progress as StreamProgress
+from piezod.streaming.readiness import can_take_job, is_watchdog_fault
 
 log = logging.getLogger(__name__)
 
 PLANNER_MODULES = ["piezod.jobs.prepare"]  # what the planners' forkserver imports once
+#: how long an API call waits for its effect to be stored before it says that it could not be (503)
+STORED_WITHIN_S = 1.0
 
 Clock = Callable[[], float]
 
 
 @dataclass
 class RobotSlot:
-    """A robot as the manager sees it: its streamer, its queue's wake-up, and what runs before each of its jobs.
+    """A robot as the manager sees it: its streamer, its queue, and what runs before each of its jobs.
 
     ``before_job(start_um)`` is the daemon's: for an emulated robot it puts the robot down at the
     plan's start, as a person would put a real one.
@@ -68,11 +78,22 @@ class RobotSlot:
     wakeup: asyncio.Event = field(default_factory=asyncio.Event)
     current: int | None = None  # the job it is working on
     worker: asyncio.Task[None] | None = None
+    held: str | None = None  # why its queue is held, if it is
+    recount: _Recount | None = None  # a job cut off on its board, whose count the board can still correct
+
+
+@dataclass(frozen=True)
+class _Recount:
+    """A job that ended without the board's last word: its count, to be corrected by the board's own."""
+
+    job_id: int
+    progress: Progress
+    reason: str  # the job's reason, to which the board's count is added
 
 
 @dataclass
 class Live:
-    """What a job is doing now, beyond the store: planning progress, the plan in memory."""
+    """What a job is doing now, beyond its record: planning progress, the plan in memory."""
 
     planning_fraction: float = 0.0
     plan: Plan | None = None
@@ -93,6 +114,8 @@ class JobManager:
         planners: ChildPool | None = None,
     ) -> None:
         self.store = store
+        self.journal = Journal(store)
+        self.records = JobRecords(store, self.journal)
         self.planners = planners or ChildPool(os.cpu_count() or 1, preload=PLANNER_MODULES)
         self.slots = slots
         self.clock = clock
@@ -107,10 +130,30 @@ class JobManager:
     # --- lifecycle ------------------------------------------------------------------------------------
 
     async def start(self) -> list[Job]:
-        """Recover what a previous run left (interrupted / requeued), then start every robot's worker."""
-        recovered = self.store.recover(self.clock())
-        for job in recovered:
+        """Recover what a previous run left (interrupted / requeued), then start every robot's worker.
+
+        The store must be open. Its writes from here on go through the journal, so a disk that is
+        full at the start does not stop the daemon: the recovered states are stored once it can.
+        """
+        self.journal.start()
+        try:
+            self.bus.number_from(lambda count: self.store.reserve("event ids", count))
+        except StoreError as err:  # event ids might repeat after the next restart: say so, keep going
+            log.error("event ids are not reserved in the job store (%s): they may repeat after a restart", err)
+        held = self.store.held_queues()
+        for name, (reason, _) in held.items():
+            if name in self.slots:
+                self.slots[name].held = reason
+        now = self.clock()
+        recovered = []
+        for stale in self.store.stale():
+            state, reason = recovery(stale)
+            job = self.records.transition(stale.id, state, now, reason)
+            recovered.append(job)
             log.info("job %d (%s): %s after a restart: %s", job.id, job.robot, job.state, job.reason)
+            slot = self.slots.get(job.robot)
+            if state is JobState.INTERRUPTED and slot is not None and stale.progress.board_boot_id is not None:
+                slot.recount = _Recount(job.id, stale.progress, reason)
         loop = asyncio.get_running_loop()
         for name, slot in self.slots.items():
             slot.worker = loop.create_task(self._work(name, slot), name=f"jobs of {name}")
@@ -120,7 +163,8 @@ class JobManager:
         """Stop taking jobs; stop running ones on their boards (they end ``interrupted``); then the workers.
 
         Within about ``timeout_s``: a board that does not confirm its STOP in time (or cannot be
-        reached) has its job recorded as interrupted all the same.
+        reached) has its job recorded as interrupted all the same; what the disk has not taken by
+        then is logged as lost.
         """
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
@@ -132,20 +176,21 @@ class JobManager:
             slot.wakeup.set()
         busy = [slot.robot for slot in self.slots.values() if slot.robot.busy]
         if busy:
-            stopping = [slot_robot.stop("the daemon was stopped", outcome=Outcome.INTERRUPTED) for slot_robot in busy]
+            stopping = [robot.stop("the daemon was stopped", outcome=Outcome.INTERRUPTED) for robot in busy]
             with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(timeout_s / 2):
+                async with asyncio.timeout(timeout_s / 3):
                     await asyncio.gather(*stopping, return_exceptions=True)  # BoardError: recorded below anyway
             for robot in busy:
                 robot.abandon_job("the daemon was stopped")
         workers = [slot.worker for slot in self.slots.values() if slot.worker is not None]
         if workers:
-            _, pending = await asyncio.wait(workers, timeout=max(deadline - loop.time(), 0.05))
+            _, pending = await asyncio.wait(workers, timeout=max((deadline - loop.time()) / 2, 0.05))
             for worker in pending:
                 worker.cancel()
             for worker in workers:
                 with contextlib.suppress(asyncio.CancelledError):
                     await worker
+        await self.journal.close(max(deadline - loop.time(), 0.05))
 
     # --- what users ask for -------------------------------------------------------------------------------
 
@@ -197,7 +242,7 @@ class JobManager:
         """
         self.calibration_for(request)
         check_curve(request, self.max_plan_legs)
-        return self.store.add(request, self.clock())
+        return self.records.add(request, self.clock())
 
     def announce(self, job: Job) -> None:
         """Tell watchers about an accepted job and wake its robot's queue (in the event loop's thread)."""
@@ -217,11 +262,12 @@ class JobManager:
         return plan, summary
 
     def get(self, job_id: int) -> Job:
-        return self.store.get(job_id)
+        """The job as it is now (JobNotFoundError if there is none)."""
+        return self.records.get(job_id)
 
     def view(self, job_id: int) -> JobView:
         """A job as it stands now (JobNotFoundError if there is none)."""
-        job = self.store.get(job_id)
+        job = self.records.get(job_id)
         started, finished = self.store.timings([job_id]).get(job_id, (None, None))
         return self._view(job, started, finished)
 
@@ -242,6 +288,8 @@ class JobManager:
         return [self._view(job, *timings.get(job.id, (None, None))) for job in jobs], total
 
     def _view(self, job: Job, started_at: float | None, finished_at: float | None) -> JobView:
+        if finished_at is None and job.state.is_finished:
+            finished_at = job.updated_at  # finished in memory, not stored yet
         live = self.live.get(job.id)
         if live is None or job.state.is_finished:
             return JobView(job, started_at, finished_at)
@@ -251,13 +299,32 @@ class JobManager:
     def robot_view(self, name: str) -> RobotView:
         """A robot and what the manager does with it (JobNotFoundError for an unknown name)."""
         slot = self._slot(name)
-        return RobotView(slot.robot, slot.emulated, slot.current)
+        queued = self.records.queued(name, limit=1)
+        next_job = queued[0].id if queued else None
+        queue: QueueState
+        if slot.held is not None:
+            queue, why = "held", slot.held
+        elif slot.current is not None:
+            queue, why = "running", ""
+        elif next_job is not None and not can_take_job(slot.robot):
+            queue, why = "waiting", slot.robot.problem or "the robot cannot take a job now"
+        else:
+            queue, why = "idle", ""
+        return RobotView(slot.robot, slot.emulated, slot.current, queue, why, next_job)
 
     def robot_views(self) -> list[RobotView]:
         return [self.robot_view(name) for name in self.slots]
 
+    @property
+    def database_problem(self) -> str:
+        """Why the job store cannot be written now, and how much waits for it ('' while all is stored)."""
+        problem = self.records.problem
+        if not problem:
+            return ""
+        return f"{problem} ({self.journal.waiting} changes wait to be stored; piezod keeps trying)"
+
     def events(self, job_id: int) -> list[JobEvent]:
-        self.store.get(job_id)
+        self.records.get(job_id)
         return self.store.events(job_id)
 
     def history(
@@ -272,10 +339,11 @@ class JobManager:
     ) -> list[Job]:
         if robot is not None:
             self._slot(robot)
-        return self.store.list_jobs(robot=robot, states=states, since=since, until=until, limit=limit, offset=offset)
+        jobs = self.store.list_jobs(robot=robot, states=states, since=since, until=until, limit=limit, offset=offset)
+        return self.records.overlay(jobs)
 
     async def cancel(self, job_id: int, reason: str = "cancelled by the user") -> Job:
-        job = self.store.get(job_id)
+        job = self.records.get(job_id)
         if job.state.is_finished:
             raise JobStateError(f"job {job_id} is already {job.state}")
         slot = self._slot(job.robot)
@@ -287,7 +355,7 @@ class JobManager:
             live.planning.cancel()
         if job.state in (JobState.RUNNING, JobState.PAUSED) and slot.current == job_id:
             await slot.robot.stop(reason)
-        return self.store.get(job_id)
+        return self.records.get(job_id)
 
     async def pause(self, job_id: int) -> Job:
         job, slot = self._running(job_id, JobState.RUNNING, "pause")
@@ -299,45 +367,85 @@ class JobManager:
         await slot.robot.resume()
         return self._transition(job.id, JobState.RUNNING, "resumed by the user")
 
+    async def stored(self, job_id: int, what: str) -> None:
+        """Wait (briefly) until the job's changes are stored; StoreError saying so if they cannot be now."""
+        if not await self.journal.flushed(STORED_WITHIN_S, job_id):
+            job = self.records.get(job_id)
+            why = self.records.problem or "the disk is slow"
+            raise StoreError(
+                f"{what}: job {job_id} is {job.state}, but that could not be stored yet ({why}); piezod keeps trying"
+            )
+
     def estop(self, robot: str | None = None, reason: str = "ESTOP by the user") -> list[str]:
-        """Emergency stop of one robot or of all, at once; returns the robots stopped."""
+        """Emergency stop of one robot or of all, at once; returns the robots stopped. Their queues are held."""
         self.estops += 1
+        names = [robot] if robot is not None else list(self.slots)
         if robot is not None:
             self._slot(robot).robot.estop(reason)
-            return [robot]
-        ports = {id(slot.robot.port): slot.robot.port for slot in self.slots.values()}
-        for port in ports.values():  # a broadcast frame per link, and every board's own ESTOP
-            port.estop_all(reason)
-        return list(self.slots)
+        else:
+            ports = {id(slot.robot.port): slot.robot.port for slot in self.slots.values()}
+            for port in ports.values():  # a broadcast frame per link, and every board's own ESTOP
+                port.estop_all(reason)
+        for name in names:  # after the frames are out: nothing here may delay them
+            self._hold(self.slots[name], reason)
+        return names
 
     async def clear_fault(self, robot: str) -> None:
-        """Release a robot's latched ESTOP or fault; its queue then carries on."""
+        """Release a robot's latched ESTOP or fault on its board. Its queue stays held until ``resume_queue``."""
         slot = self._slot(robot)
         await slot.robot.clear_fault()
+
+    def resume_queue(self, robot: str) -> int | None:
+        """Let the robot's queue run again after a person has looked; returns the job that starts next, if one.
+
+        Raises:
+            JobNotFoundError: no robot of that name.
+            BoardUnavailableError: the robot cannot take a job now (estopped, faulted, not connected).
+        """
+        slot = self._slot(robot)
+        if not can_take_job(slot.robot):
+            why = slot.robot.problem or ("it is estopped" if slot.robot.is_estopped else "its board is not ready")
+            raise BoardUnavailableError(f"robot {robot} cannot take a job now ({why}): clear the fault first")
+        if slot.held is not None:
+            slot.held = None
+            self.journal.write(f"releasing the queue of {robot}", lambda store: store.release_queue(robot))
+            self._robot_changed(slot.robot)
         slot.wakeup.set()
+        queued = self.records.queued(robot, limit=1)
+        return queued[0].id if queued else None
+
+    def hold_queue(self, robot: str, reason: str = "held by the user") -> None:
+        """Hold the robot's queue: the job running now goes on, nothing more starts until ``resume_queue``."""
+        self._hold(self._slot(robot), reason)
 
     def trace_of(self, job_id: int) -> NDArray[np.float64]:
         """The executed path stored so far: dead reckoning from the board's executed count (estimated)."""
+        self.records.get(job_id)
         return self.store.load_trace(job_id)
 
     def plan_of(self, job_id: int) -> Plan | None:
         live = self.live.get(job_id)
         if live is not None and live.plan is not None:
             return live.plan
-        self.store.get(job_id)
-        return self.store.load_plan(job_id)
+        self.records.get(job_id)
+        return self.records.plan(job_id)
 
     # --- the worker of one robot ----------------------------------------------------------------------------
 
     async def _work(self, name: str, slot: RobotSlot) -> None:
         while not self._closing:
-            queued = self.store.queued(name, limit=1)
+            try:
+                queued = self.records.queued(name, limit=1)
+            except StoreError as err:  # the database cannot be read: say so, keep serving, look again
+                log.error("robot %s: its queue cannot be read: %s", name, err)
+                queued = []
+                await asyncio.sleep(1.0)
             if not queued:
                 slot.wakeup.clear()
                 await slot.wakeup.wait()
                 continue
-            if not self._available(slot.robot):
-                # offline, estopped or faulted: the queue waits (a person clears the fault, the board comes back)
+            if slot.held is not None or not can_take_job(slot.robot):
+                # held, offline, estopped or faulted: the queue waits (a person resumes it, the board comes back)
                 slot.wakeup.clear()
                 with contextlib.suppress(TimeoutError):
                     async with asyncio.timeout(0.2):
@@ -347,9 +455,6 @@ class JobManager:
             slot.current = job.id
             try:
                 await self._run(job, slot)
-            except StoreError as err:  # the database failed under a job: say so, keep serving
-                log.error("job %d: %s", job.id, err)
-                await asyncio.sleep(1.0)
             finally:
                 slot.current = None
                 live = self.live.pop(job.id, None)
@@ -358,7 +463,7 @@ class JobManager:
 
     async def _run(self, job: Job, slot: RobotSlot) -> None:
         live = self.live.setdefault(job.id, Live())
-        store, robot = self.store, slot.robot
+        robot = slot.robot
         self._transition(job.id, JobState.PLANNING, f"planning for robot {robot.name}")
 
         def progress(fraction: float) -> None:
@@ -402,14 +507,14 @@ class JobManager:
                 job.id, JobState.FAILED, f"the plan needs more than {self.max_plan_legs} legs (max_plan_legs)"
             )
             return
+        self.records.save_plan(job.id, plan, summary)  # megabytes for a long plan: written by the journal
         if plan.status is not PlanStatus.REACHED or plan.start_point is None:
-            await asyncio.to_thread(store.save_plan, job.id, plan, summary)
             self._transition(job.id, JobState.FAILED, f"the plan did not reach the goal: {plan.reason}")
             return
         live.plan = plan
-        await asyncio.to_thread(store.save_plan, job.id, plan, summary)  # megabytes for a long plan
-        store.update_progress(job.id, Progress(segments_total=summary["segments"]), self.clock())
-        self._transition(job.id, JobState.READY, f"{plan.switching_points} legs, {summary['segments']} segments")
+        total = summary["segments"]
+        self.records.progress(job.id, Progress(segments_total=total), self.clock())
+        self._transition(job.id, JobState.READY, f"{plan.switching_points} legs, {total} segments")
         try:
             await robot.wait_connected()
             robot.check_calibration(calibration)
@@ -421,13 +526,13 @@ class JobManager:
             return
         if slot.before_job is not None:
             slot.before_job(plan.start_point)
-        recorder = _ProgressRecorder(self, job.id, summary["segments"], live)
-        store.append_trace(job.id, np.array([plan.start_point]))
+        recorder = _ProgressRecorder(self, job.id, total, live)
+        self.records.append_trace(job.id, np.array([plan.start_point]))
         specs = plan_segments(plan, calibration)
         running = asyncio.ensure_future(
             robot.stream(specs, calibration=calibration, start_um=plan.start_point, on_progress=recorder)
         )
-        self._transition(job.id, JobState.RUNNING, f"streaming {summary['segments']} segments")
+        self._transition(job.id, JobState.RUNNING, f"streaming {total} segments")
         try:
             result = await running
         except BoardError as err:
@@ -435,43 +540,83 @@ class JobManager:
             return
         recorder.final(result)
         state = JobState(result.outcome.value)
-        if store.get(job.id).state is not state:
+        if self.records.get(job.id).state is not state:
             self._transition(job.id, state, result.reason)
         log.info("job %d (%s): %s: %s", job.id, robot.name, state, result.reason)
+        if result.outcome in (Outcome.ESTOPPED, Outcome.FAILED, Outcome.INTERRUPTED) and not self._closing:
+            self._hold(slot, f"job {job.id} ended {state} on the robot: {result.reason}")
+            if result.outcome is Outcome.INTERRUPTED and result.board_boot_id is not None:
+                slot.recount = _Recount(job.id, recorder.progress_of(result), result.reason)
+                self._recount(slot)  # the board may be reachable again already
 
     # --- events ------------------------------------------------------------------------------------------------
 
     def _transition(self, job_id: int, state: JobState, reason: str) -> Job:
-        job = self.store.transition(job_id, state, self.clock(), reason)
+        job = self.records.transition(job_id, state, self.clock(), reason)
         self.bus.publish("job", job=job_id, robot=job.robot, state=str(state), reason=reason)
         return job
 
+    def _hold(self, slot: RobotSlot, reason: str) -> None:
+        if slot.held is not None:
+            return  # the first reason is the one a person must see
+        slot.held = reason
+        name, at = slot.robot.name, self.clock()
+        log.warning("robot %s: its queue is held (%s); `piezod queue resume %s` runs it again", name, reason, name)
+        self.journal.write(f"holding the queue of {name}", lambda store: store.hold_queue(name, reason, at))
+        self._robot_changed(slot.robot)
+
     def _robot_changed(self, robot: Robot) -> None:
-        state = robot.board_state
-        self.bus.publish(
-            "robot",
-            robot=robot.name,
-            connected=robot.connected,
-            board_state=state.name.lower() if state is not None else None,
-            estopped=robot.estopped,
-            link=robot.port.link.name,
-            link_error=robot.port.last_error,
-        )
         slot = self.slots.get(robot.name)
         if slot is not None:
+            status = robot.session.status
+            if robot.is_estopped:
+                self._hold(slot, robot.estop_reason if robot.estopped else "the board reported ESTOP")
+            elif status is not None and status.state is BoardState.FAULT and not is_watchdog_fault(status):
+                self._hold(slot, f"the board is in FAULT ({status.faults!r})")
+            if robot.connected and slot.recount is not None:
+                self._recount(slot)
             slot.wakeup.set()  # a queue waiting for its robot looks again
+        self.bus.publish("robot", **self.robot_event(robot.name))
+
+    def robot_event(self, name: str) -> dict[str, Any]:
+        """A robot's state, as the ``robot`` events of GET /v1/events carry it."""
+        view = self.robot_view(name)
+        robot = view.robot
+        state = robot.board_state
+        return {
+            "robot": robot.name,
+            "connected": robot.connected,
+            "board_state": state.name.lower() if state is not None else None,
+            "estopped": robot.estopped,
+            "link": robot.port.link.name,
+            "link_error": robot.port.last_error,
+            "queue": view.queue,
+            "queue_reason": view.queue_reason,
+        }
+
+    def _recount(self, slot: RobotSlot) -> None:
+        """Correct an interrupted job's count by the board's own, once the same boot answers again."""
+        recount, session = slot.recount, slot.robot.session
+        if recount is None or not session.ready or session.boot_id is None or session.done_seq is None:
+            return
+        slot.recount = None
+        p = recount.progress
+        if p.board_boot_id != session.boot_id or p.board_done_seq is None or p.segments_total is None:
+            return  # the board restarted since: its count of that job is gone with its queue
+        more = seq_diff(session.done_seq, p.board_done_seq)
+        if not 0 <= more <= p.segments_total - p.segments_done:
+            return  # not this job's count (another host drove the board meanwhile)
+        done = p.segments_done + more
+        corrected = dataclasses.replace(p, segments_done=done, board_done_seq=session.done_seq)
+        reason = f"{recount.reason}; {done} of {p.segments_total} segments executed (counted by the board)"
+        try:
+            job = self.records.amend(recount.job_id, reason, corrected, self.clock())
+        except (JobNotFoundError, StoreError) as err:
+            log.warning("job %d: the board's count could not be recorded: %s", recount.job_id, err)
+            return
+        self.bus.publish("job", job=job.id, robot=job.robot, state=str(job.state), reason=reason)
 
     # --- helpers ----------------------------------------------------------------------------------------------
-
-    @staticmethod
-    def _available(robot: Robot) -> bool:
-        """Can the robot take a job now? (A watchdog fault left by a lost host is cleared by the job itself.)"""
-        if not robot.connected or robot.estopped:
-            return False
-        status = robot.session.status
-        if status is None or status.state is BoardState.ESTOP:
-            return False
-        return status.state is not BoardState.FAULT or int(status.faults) == 1 << (FaultCode.WATCHDOG - 1)
 
     def _slot(self, robot: str) -> RobotSlot:
         slot = self.slots.get(robot)
@@ -481,7 +626,7 @@ class JobManager:
         return slot
 
     def _running(self, job_id: int, state: JobState, what: str) -> tuple[Job, RobotSlot]:
-        job = self.store.get(job_id)
+        job = self.records.get(job_id)
         if job.state is not state:
             raise JobStateError(f"job {job_id} is {job.state}: only a {state} job can {what}")
         slot = self._slot(job.robot)
@@ -491,26 +636,20 @@ class JobManager:
 
 
 class _ProgressRecorder:
-    """Writes a running job's progress and its trace to the store, as the streamer reports them, and tells watchers."""
+    """Records a running job's progress and its trace, as the streamer reports them, and tells watchers."""
 
     def __init__(self, manager: JobManager, job_id: int, total: int, live: Live) -> None:
         self.manager = manager
         self.job_id = job_id
         self.total = total
         self.live = live
-        self.failed: StoreError | None = None
 
     def __call__(self, progress: StreamProgress) -> None:
         self.live.progress = progress
-        store = self.manager.store
-        try:
-            if progress.trace_um:
-                store.append_trace(self.job_id, np.asarray(progress.trace_um, dtype=np.float64))
-            store.update_progress(self.job_id, self._progress(progress), self.manager.clock())
-        except StoreError as err:  # keep the robot moving; the job's record says what was lost
-            if self.failed is None:
-                log.error("job %d: progress not stored: %s", self.job_id, err)
-            self.failed = err
+        records = self.manager.records
+        if progress.trace_um:
+            records.append_trace(self.job_id, np.asarray(progress.trace_um, dtype=np.float64))
+        records.progress(self.job_id, self._progress(progress), self.manager.clock())
         self.manager.bus.publish(
             "progress",
             job=self.job_id,
@@ -520,17 +659,23 @@ class _ProgressRecorder:
             segments_done=progress.segments_done,
             leg=progress.leg,
             position_um=list(progress.position_um),
+            position_source="estimated",  # dead reckoning from the board's executed count, not a measurement
         )
 
     def _progress(self, progress: StreamProgress) -> Progress:
-        return Progress(self.total, progress.segments_sent, progress.segments_done, progress.leg, progress.position_um)
+        return Progress(
+            self.total, progress.segments_sent, progress.segments_done, progress.leg, progress.position_um,
+            progress.board_boot_id, progress.board_done_seq,
+        )  # fmt: skip
+
+    def progress_of(self, result: StreamResult) -> Progress:
+        return Progress(
+            self.total, result.segments_sent, result.segments_done, result.leg, result.position_um,
+            result.board_boot_id, result.board_done_seq,
+        )  # fmt: skip
 
     def final(self, result: StreamResult) -> None:
-        self.manager.store.update_progress(
-            self.job_id,
-            Progress(self.total, result.segments_sent, result.segments_done, result.leg, result.position_um),
-            self.manager.clock(),
-        )
+        self.manager.records.progress(self.job_id, self.progress_of(result), self.manager.clock())
 
 
 def _same_angle(a_deg: float, b_deg: float) -> bool:

@@ -120,7 +120,9 @@ class Progress:
     segments_sent: int = 0
     segments_done: int = 0  # executed to their end by the board
     legs_done: int = 0
-    position_um: tuple[float, float] | None = None  # the robot's estimated position
+    position_um: tuple[float, float] | None = None  # the robot's estimated position (dead reckoning)
+    board_boot_id: int | None = None  # the board's boot, and the sequence number of the last segment
+    board_done_seq: int | None = None  # it executed: its own count, to correct ours after a restart
 
     def as_dict(self) -> dict[str, Any]:
         return {

@@ -1,7 +1,10 @@
 """The job database: jobs, their events, plans and executed traces in one SQLite file (stdlib ``sqlite3``).
 
-An accepted job must survive a power cut, so every write is its own durable transaction and
-every ``sqlite3.Error`` becomes a ``StoreError`` naming the file. No asyncio, no clocks: times are passed in.
+An accepted job must survive a power cut, so every write is its own transaction and every
+``sqlite3.Error`` becomes a ``StoreError`` naming the file. Reads and writes have a connection
+each, so a write that waits for the disk or a lock never holds a read (WAL: readers see the
+last commit). No asyncio, no clocks: times are passed in. ``jobs.journal`` puts the daemon's
+writes in order off the event loop and retries them.
 """
 
 from __future__ import annotations
@@ -28,9 +31,11 @@ from piezod.jobs.model import Job, JobEvent, JobRequest, Progress
 from piezod.jobs.states import FINISHED, JobState, check_transition
 from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule
 
-#: the schema this code writes, kept in ``PRAGMA user_version``; bump it with a migration
-SCHEMA_VERSION = 1
+#: the schema this code writes, kept in ``PRAGMA user_version``; bump it with a migration (``_migrate``)
+SCHEMA_VERSION = 2
+#: how long a read waits for a lock held elsewhere; a write waits less, since the journal tries it again anyway
 BUSY_TIMEOUT_MS = 5_000
+WRITE_BUSY_TIMEOUT_MS = 250
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -47,7 +52,9 @@ CREATE TABLE IF NOT EXISTS jobs (
     legs_done INTEGER NOT NULL DEFAULT 0,
     position_x_um REAL,
     position_y_um REAL,
-    plan_summary TEXT
+    plan_summary TEXT,
+    board_boot_id INTEGER,  -- the board's boot and sequence number of the last segment it executed,
+    board_done_seq INTEGER  -- so that its own count can correct ours after a restart (schema 2)
 );
 CREATE INDEX IF NOT EXISTS jobs_robot_state ON jobs (robot, state);
 CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state);
@@ -76,7 +83,18 @@ CREATE TABLE IF NOT EXISTS traces (
     points BLOB NOT NULL  -- (k, 2) little-endian float64, row-major
 );
 CREATE INDEX IF NOT EXISTS traces_job ON traces (job_id, id);
+CREATE TABLE IF NOT EXISTS counters (  -- schema 2: event ids reserved in blocks, unique across restarts
+    name TEXT PRIMARY KEY,
+    value INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS robots (  -- schema 2: a robot's queue held after an ESTOP or a fault
+    name TEXT PRIMARY KEY,
+    queue_held_reason TEXT,
+    held_at REAL
+);
 """
+#: columns added to tables that an older schema created already
+_ADDED_COLUMNS = {"jobs": {"board_boot_id": "INTEGER", "board_done_seq": "INTEGER"}}
 
 _TRACE_DTYPE = np.dtype("<f8")
 _RECOVER_INTERRUPT = (JobState.RUNNING, JobState.PAUSED)
@@ -88,9 +106,11 @@ class JobStore:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self._conn: sqlite3.Connection | None = None
-        self._lock = threading.Lock()
-        # group commit: commits counted under _lock; the fsyncs that made them durable, under _sync_done
+        self._writer: sqlite3.Connection | None = None
+        self._reader: sqlite3.Connection | None = None
+        self._write_lock = threading.Lock()
+        self._read_lock = threading.Lock()
+        # group commit: commits counted under _write_lock; the fsyncs that made them durable, under _sync_done
         self._committed = 0
         self._synced = 0
         self._syncing = False
@@ -100,25 +120,36 @@ class JobStore:
 
     def open(self) -> None:
         """Opens the database, creating its directory and schema; refuses one written by a newer piezod."""
-        with self._lock:
-            if self._conn is not None:
+        with self._write_lock, self._read_lock:
+            if self._writer is not None:
                 return
             try:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
             except OSError as err:
                 raise StoreError(f"job store {self.path}: cannot create its directory: {err}") from err
+            writer = self._connect()
             try:
-                # isolation_level=None: we issue BEGIN IMMEDIATE ourselves, so the schema's DDL is
-                # transactional too and a writer never has to upgrade a read lock (which cannot wait)
-                conn = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
-            except sqlite3.Error as err:
-                raise StoreError(f"job store {self.path}: cannot open: {err}") from err
-            try:
-                self._prepare(conn)
+                self._prepare(writer)
+                reader = self._connect()
             except BaseException:
-                conn.close()
+                writer.close()
                 raise
-            self._conn = conn
+            try:
+                reader.row_factory = sqlite3.Row
+                reader.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+            except sqlite3.Error as err:
+                reader.close()
+                writer.close()
+                raise StoreError(f"job store {self.path}: cannot open: {err}") from err
+            self._writer, self._reader = writer, reader
+
+    def _connect(self) -> sqlite3.Connection:
+        try:
+            # isolation_level=None: we issue BEGIN IMMEDIATE ourselves, so the schema's DDL is
+            # transactional too and a writer never has to upgrade a read lock (which cannot wait)
+            return sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+        except sqlite3.Error as err:
+            raise StoreError(f"job store {self.path}: cannot open: {err}") from err
 
     def _prepare(self, conn: sqlite3.Connection) -> None:
         try:
@@ -129,7 +160,7 @@ class JobStore:
             # NORMAL in WAL mode survives a crash of the process but may lose the last commits to a power
             # cut; add() syncs the log itself, so an accepted job is on the disk before it returns
             conn.execute("PRAGMA synchronous = NORMAL")
-            conn.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+            conn.execute(f"PRAGMA busy_timeout = {WRITE_BUSY_TIMEOUT_MS}")
             conn.execute("PRAGMA foreign_keys = ON")
             with _transaction(conn):
                 version = int(conn.execute("PRAGMA user_version").fetchone()[0])
@@ -140,18 +171,24 @@ class JobStore:
                     )
                 for statement in filter(str.strip, _SCHEMA.split(";")):
                     conn.execute(statement)
+                _migrate(conn)
                 conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
         except sqlite3.Error as err:
             raise StoreError(f"job store {self.path}: cannot open: {err}") from err
 
     def close(self) -> None:
-        with self._lock:
-            conn, self._conn = self._conn, None
+        with self._write_lock, self._read_lock:
+            connections, self._writer, self._reader = (self._writer, self._reader), None, None
+        for conn in connections:
             if conn is not None:
                 try:
                     conn.close()
                 except sqlite3.Error as err:
                     raise StoreError(f"job store {self.path}: cannot close: {err}") from err
+
+    @property
+    def is_open(self) -> bool:
+        return self._writer is not None
 
     def __enter__(self) -> JobStore:
         self.open()
@@ -164,17 +201,28 @@ class JobStore:
 
     @contextmanager
     def _read(self, what: str) -> Iterator[sqlite3.Connection]:
-        with self._lock:
-            if self._conn is None:
+        with self._read_lock:
+            if self._reader is None:
                 raise StoreError(f"job store {self.path} is not open")
             try:
-                yield self._conn
+                yield self._reader
+            except sqlite3.Error as err:
+                raise StoreError(f"job store {self.path}: {what} failed: {err}") from err
+
+    @contextmanager
+    def _writing(self, what: str) -> Iterator[sqlite3.Connection]:
+        """The writer connection, outside a transaction (``add`` manages its own)."""
+        with self._write_lock:
+            if self._writer is None:
+                raise StoreError(f"job store {self.path} is not open")
+            try:
+                yield self._writer
             except sqlite3.Error as err:
                 raise StoreError(f"job store {self.path}: {what} failed: {err}") from err
 
     @contextmanager
     def _write(self, what: str) -> Iterator[sqlite3.Connection]:
-        with self._read(what) as conn, _transaction(conn):
+        with self._writing(what) as conn, _transaction(conn):
             yield conn
 
     # --- jobs ----------------------------------------------------------------------------------------
@@ -186,7 +234,7 @@ class JobStore:
         last of those (the job then shows as interrupted after the restart), never an accepted job.
         Jobs added at the same time from several threads share one fsync (``_make_durable``).
         """
-        with self._read("adding a job") as conn, _transaction(conn):
+        with self._writing("adding a job") as conn, _transaction(conn):
             cursor = conn.execute(
                 "INSERT INTO jobs (robot, state, reason, request, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?)",
                 (request.robot, JobState.QUEUED.value, "accepted", request.model_dump_json(), at, at),
@@ -293,16 +341,49 @@ class JobStore:
             return _transition(conn, job_id, state, at, reason)
 
     def update_progress(self, job_id: int, progress: Progress, at: float) -> None:
-        p = progress
-        x, y = p.position_um if p.position_um is not None else (None, None)
         with self._write(f"updating the progress of job {job_id}") as conn:
-            cursor = conn.execute(
-                "UPDATE jobs SET segments_total = ?, segments_sent = ?, segments_done = ?, legs_done = ?,"
-                " position_x_um = ?, position_y_um = ?, updated_at = ? WHERE id = ?",
-                (p.segments_total, p.segments_sent, p.segments_done, p.legs_done, x, y, at, job_id),
+            _update_progress(conn, job_id, progress, at)
+
+    def amend(self, job_id: int, reason: str, progress: Progress, at: float) -> Job:
+        """A better account of the job's present state: its reason (here and on its last event) and progress.
+
+        For what is learnt after the transition (the board's own count once it answers again), not a new state.
+        """
+        with self._write(f"amending job {job_id}") as conn:
+            _update_progress(conn, job_id, progress, at)
+            conn.execute("UPDATE jobs SET reason = ? WHERE id = ?", (reason, job_id))
+            conn.execute(
+                "UPDATE events SET reason = ? WHERE id = (SELECT MAX(id) FROM events WHERE job_id = ?)",
+                (reason, job_id),
             )
-            if cursor.rowcount == 0:
-                raise JobNotFoundError(f"no job {job_id}")
+            return _get(conn, job_id)
+
+    # --- counters and robots -----------------------------------------------------------------------
+
+    def reserve(self, counter: str, count: int) -> int:
+        """The first of ``count`` numbers no earlier call gave out, durably (synced before it returns)."""
+        with self._write(f"reserving {count} {counter}") as conn:
+            row = conn.execute("SELECT value FROM counters WHERE name = ?", (counter,)).fetchone()
+            first = (int(row[0]) if row is not None else 0) + 1
+            conn.execute("INSERT OR REPLACE INTO counters VALUES (?, ?)", (counter, first + count - 1))
+            self._committed += 1
+            commit = self._committed
+        self._make_durable(commit)
+        return first
+
+    def hold_queue(self, robot: str, reason: str, at: float) -> None:
+        with self._write(f"holding the queue of {robot}") as conn:
+            conn.execute("INSERT OR REPLACE INTO robots VALUES (?, ?, ?)", (robot, reason, at))
+
+    def release_queue(self, robot: str) -> None:
+        with self._write(f"releasing the queue of {robot}") as conn:
+            conn.execute("DELETE FROM robots WHERE name = ?", (robot,))
+
+    def held_queues(self) -> dict[str, tuple[str, float]]:
+        """Robots whose queue is held: the reason and since when."""
+        with self._read("reading the held queues") as conn:
+            rows = conn.execute("SELECT name, queue_held_reason, held_at FROM robots")
+            return {str(r[0]): (str(r[1]), float(r[2])) for r in rows if r[1] is not None}
 
     def events(self, job_id: int) -> list[JobEvent]:
         with self._read(f"reading the events of job {job_id}") as conn:
@@ -325,25 +406,23 @@ class JobStore:
             rows = conn.execute(sql, (JobState.RUNNING.value, *finished, *ids)).fetchall()
         return {int(r[0]): (r[1], r[2]) for r in rows}
 
-    def recover(self, at: float) -> list[Job]:
-        """At daemon start: running or paused jobs were cut off (interrupted); planning or ready ones are requeued."""
-        with self._write("recovering jobs after a restart") as conn:
-            stale = (*_RECOVER_INTERRUPT, *_RECOVER_REQUEUE)
+    def stale(self) -> list[Job]:
+        """Jobs a previous run left running, paused, planning or ready: what ``recovery`` must change."""
+        stale = (*_RECOVER_INTERRUPT, *_RECOVER_REQUEUE)
+        with self._read("reading the jobs a previous run left") as conn:
             rows = conn.execute(
                 f"SELECT * FROM jobs WHERE state IN ({', '.join('?' * len(stale))}) ORDER BY id",
                 [s.value for s in stale],
             ).fetchall()
+        return [_job(row) for row in rows]
+
+    def recover(self, at: float) -> list[Job]:
+        """At daemon start: running or paused jobs were cut off (interrupted); planning or ready ones are requeued."""
+        with self._write("recovering jobs after a restart") as conn:
             changed = []
-            for job in map(_job, rows):
-                if job.state in _RECOVER_INTERRUPT:
-                    total = "?" if job.progress.segments_total is None else job.progress.segments_total
-                    reason = (
-                        f"the daemon stopped while the job was {job.state}: "
-                        f"{job.progress.segments_done} of {total} segments executed"
-                    )
-                    changed.append(_transition(conn, job.id, JobState.INTERRUPTED, at, reason))
-                else:
-                    changed.append(_transition(conn, job.id, JobState.QUEUED, at, "requeued after a restart"))
+            for job in self.stale():
+                state, reason = recovery(job)
+                changed.append(_transition(conn, job.id, state, at, reason))
             return changed
 
     # --- plans and traces ------------------------------------------------------------------------------
@@ -424,6 +503,17 @@ def _transaction(conn: sqlite3.Connection) -> Iterator[None]:
         raise
 
 
+def recovery(job: Job) -> tuple[JobState, str]:
+    """What a job a previous run left (``stale``) becomes at the start, and why."""
+    if job.state in _RECOVER_INTERRUPT:
+        total = "?" if job.progress.segments_total is None else job.progress.segments_total
+        return JobState.INTERRUPTED, (
+            f"the daemon stopped while the job was {job.state}: {job.progress.segments_done} of {total} segments "
+            "executed"
+        )
+    return JobState.QUEUED, "requeued after a restart"
+
+
 def _require_job(conn: sqlite3.Connection, job_id: int) -> None:
     if conn.execute("SELECT 1 FROM jobs WHERE id = ?", (job_id,)).fetchone() is None:
         raise JobNotFoundError(f"no job {job_id}")
@@ -439,6 +529,28 @@ def _get(conn: sqlite3.Connection, job_id: int) -> Job:
 def _record_event(conn: sqlite3.Connection, job_id: int, at: float, state: JobState, reason: str) -> None:
     sql = "INSERT INTO events (job_id, at, state, reason) VALUES (?, ?, ?, ?)"
     conn.execute(sql, (job_id, at, state.value, reason))
+
+
+def _update_progress(conn: sqlite3.Connection, job_id: int, progress: Progress, at: float) -> None:
+    p = progress
+    x, y = p.position_um if p.position_um is not None else (None, None)
+    cursor = conn.execute(
+        "UPDATE jobs SET segments_total = ?, segments_sent = ?, segments_done = ?, legs_done = ?,"
+        " position_x_um = ?, position_y_um = ?, board_boot_id = ?, board_done_seq = ?, updated_at = ? WHERE id = ?",
+        (p.segments_total, p.segments_sent, p.segments_done, p.legs_done, x, y, p.board_boot_id, p.board_done_seq,
+         at, job_id),
+    )  # fmt: skip
+    if cursor.rowcount == 0:
+        raise JobNotFoundError(f"no job {job_id}")
+
+
+def _migrate(conn: sqlite3.Connection) -> None:
+    """Bring a database of an older schema up to this one (the new tables come from _SCHEMA's IF NOT EXISTS)."""
+    for table, columns in _ADDED_COLUMNS.items():
+        present = {row[1] for row in conn.execute(f"PRAGMA table_info({table})")}
+        for name, kind in columns.items():
+            if name not in present:
+                conn.execute(f"ALTER TABLE {table} ADD COLUMN {name} {kind}")
 
 
 def _transition(conn: sqlite3.Connection, job_id: int, state: JobState, at: float, reason: str) -> Job:
@@ -487,6 +599,8 @@ def _job(row: sqlite3.Row) -> Job:
             segments_done=int(row["segments_done"]),
             legs_done=int(row["legs_done"]),
             position_um=(float(row["position_x_um"]), float(row["position_y_um"])) if has_position else None,
+            board_boot_id=row["board_boot_id"],
+            board_done_seq=row["board_done_seq"],
         ),
         plan_summary=json.loads(row["plan_summary"]) if row["plan_summary"] is not None else None,
     )

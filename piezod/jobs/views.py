@@ -7,6 +7,7 @@ them. Plain frozen records: no I/O.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from piezod.jobs.model import Job
 from piezod.streaming import Progress as StreamProgress
@@ -24,6 +25,10 @@ class JobView:
     planning_fraction: float | None = None  # while planning: the part of the curve covered
 
 
+#: a robot's queue: held (after an ESTOP or a fault, until resumed), running a job, waiting for its robot, idle
+QueueState = Literal["held", "running", "waiting", "idle"]
+
+
 @dataclass(frozen=True)
 class RobotView:
     """A robot as the job manager knows it, beside its board's own state (``robot``)."""
@@ -31,3 +36,6 @@ class RobotView:
     robot: Robot
     emulated: bool
     current_job: int | None
+    queue: QueueState = "idle"
+    queue_reason: str = ""
+    next_job: int | None = None  # the queued job that would start next

@@ -156,6 +156,7 @@ class CanLink(Link):
         except can.CanOperationError as err:
             # SocketCAN: ENOBUFS while the interface's queue is full (txqueuelen, ~10 on can0), or
             # no room in the socket's buffer; both clear as frames leave. Anything else is fatal.
+            # (python-can gives a send that found no room within its timeout no error code, only these words)
             if err.error_code in (errno.ENOBUFS, errno.EAGAIN) or str(err).startswith("Transmit buffer full"):
                 raise TransmitBusyError(str(err)) from err
             self._lost(err)

@@ -39,6 +39,8 @@ class Progress:
     leg: int  # the leg of the last segment executed (0 before the first)
     position_um: tuple[float, float]  # dead reckoning: estimated
     trace_um: tuple[tuple[float, float], ...] = ()
+    board_boot_id: int | None = None  # the board's boot, and the sequence number of the last segment it executed
+    board_done_seq: int | None = None
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,8 @@ class StreamResult:
     leg: int
     position_um: tuple[float, float]  # dead reckoning from the executed segments: estimated
     board_position_um: tuple[float, float] | None  # as the board measured it, if it can
+    board_boot_id: int | None = None  # the board's boot, and the sequence number of the last segment it executed
+    board_done_seq: int | None = None
 
 
 ProgressCallback = Callable[[Progress], None]
@@ -75,8 +79,11 @@ class JobStream:
     started: bool = False
     finishing: Outcome | None = None  # STOP sent to end the job this way
     finish_reason: str = ""
+    stop_refused: str | None = None  # the board's NACK of our STOP: its next STATUS tells why
     trace: list[tuple[float, float]] = field(default_factory=list)
     next_progress: float = 0.0
+    boot_id: int | None = None  # the board's boot when the job started: its sequence numbers are that boot's
+    done_seq: int | None = None  # the last of this job's segments the board executed
 
     @property
     def all_executed(self) -> bool:
@@ -115,7 +122,7 @@ class JobStream:
         """The board has executed every segment up to ``done_seq``: move the estimate on."""
         position = self.position_um
         while self.pending and seq_diff(self.pending[0][0], done_seq) <= 0:
-            _, spec = self.pending.popleft()
+            self.done_seq, spec = self.pending.popleft()
             position = dead_reckon(position, spec, self.calibration)
             if self.on_progress is not None:
                 self.trace.append(position)
@@ -135,7 +142,15 @@ class JobStream:
             self.trace.clear()
             return
         trace, self.trace = tuple(self.trace), []
-        self.on_progress(Progress(self.sent, self.acked(session), self.executed, self.leg, self.position_um, trace))
+        self.on_progress(
+            Progress(
+                self.sent, self.acked(session), self.executed, self.leg, self.position_um, trace,
+                self.boot_id, self.done_seq,
+            )
+        )  # fmt: skip
 
     def result(self, outcome: Outcome, reason: str, board_position_um: tuple[float, float] | None) -> StreamResult:
-        return StreamResult(outcome, reason, self.sent, self.executed, self.leg, self.position_um, board_position_um)
+        return StreamResult(
+            outcome, reason, self.sent, self.executed, self.leg, self.position_um, board_position_um,
+            self.boot_id, self.done_seq,
+        )  # fmt: skip

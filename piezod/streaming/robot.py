@@ -29,9 +29,11 @@ from firmware_protocol import (
     Message,
     Resume,
     Start,
+    Status,
     Stop,
 )
 from firmware_protocol.session import (
+    AbortCause,
     BoardFaulted,
     BoardReset,
     CommandConfirmed,
@@ -44,6 +46,7 @@ from firmware_protocol.session import (
     LinkLost,
     PositionReceived,
     Rejected,
+    StatusReceived,
     StreamAborted,
     VersionMismatch,
 )
@@ -58,6 +61,17 @@ log = logging.getLogger(__name__)
 # Frames a robot sends before it lets the event loop run others: a full credit window of 128
 # segments in one go kept the loop for tens of ms (GET p99 78 ms in bench/api_bench.py).
 SEND_BURST = 16
+
+#: how each cause of an aborted stream ends the job, and the reason given (None: the session's own words)
+ABORT_OUTCOMES: dict[AbortCause, tuple[Outcome, str | None]] = {
+    AbortCause.STOPPED: (Outcome.CANCELLED, "the board's queue was cleared by a STOP"),  # one we did not send
+    AbortCause.ESTOP: (Outcome.ESTOPPED, "the board reported ESTOP"),
+    AbortCause.FAULT: (Outcome.FAILED, None),
+    AbortCause.REJECTED: (Outcome.FAILED, None),
+    AbortCause.RESET: (Outcome.INTERRUPTED, None),
+    AbortCause.LINK_LOST: (Outcome.INTERRUPTED, None),
+    AbortCause.HOST: (Outcome.INTERRUPTED, None),
+}
 #: the shortest a robot's task waits for its next deadline
 MIN_WAIT_S = 0.001
 
@@ -86,6 +100,7 @@ class Robot:
         self.position_um: tuple[float, float] = (0.0, 0.0)
         self.board_position_um: tuple[float, float] | None = None
         self.estopped = False  # ESTOP sent and not yet cleared
+        self.estop_reason = ""  # what the ESTOP was given as
         self._job: JobStream | None = None
         self._wakeup = asyncio.Event()
         self._connected = asyncio.Event()
@@ -206,8 +221,9 @@ class Robot:
         if start_um is not None:
             self.position_um = start_um
         job = JobStream(
-            iter(specs), calibration, on_progress, loop.create_future(), self.position_um, next_progress=loop.time()
-        )
+            iter(specs), calibration, on_progress, loop.create_future(), self.position_um, next_progress=loop.time(),
+            boot_id=self.session.boot_id,
+        )  # fmt: skip
         self._job = job
         self._wakeup.set()
         return await job.done
@@ -217,6 +233,7 @@ class Robot:
         loop = asyncio.get_running_loop()
         message = self.session.estop(loop.time())
         self.estopped = True  # latched here at once, before the board's STATUS confirms it
+        self.estop_reason = reason
         self.port.send_urgent(message, self.node_id)  # before this step of the loop ends, if it can
         if self._job is not None:
             self._end(Outcome.ESTOPPED, reason)
@@ -365,7 +382,9 @@ class Robot:
                 if self._job is not None:
                     self._end(Outcome.INTERRUPTED, f"link lost: {event.reason}")
             elif isinstance(event, StreamAborted):
-                self._on_aborted(event.reason)
+                self._on_aborted(event)
+            elif isinstance(event, StatusReceived):
+                self._on_status(event.status)
             elif isinstance(event, CommandConfirmed):
                 self._answered(event.counter, None)
                 self._on_confirmed(event.command)
@@ -393,20 +412,20 @@ class Robot:
             job.executed_up_to(done_seq)
             self.position_um = job.position_um
 
-    def _on_aborted(self, reason: str) -> None:
+    def _on_aborted(self, event: StreamAborted) -> None:
         job = self._job
         if job is None:
             return
-        if job.finishing is not None and "STOP" in reason:
+        if event.cause is AbortCause.STOPPED and job.finishing is not None:
             return  # our own STOP, ending the job: its confirmation ends it
-        if "ESTOP" in reason:
-            self._end(Outcome.ESTOPPED, "the board reported ESTOP")
-        elif "FAULT" in reason:
-            self._end(Outcome.FAILED, reason)
-        elif "STOP" in reason:
-            self._end(Outcome.CANCELLED, "the board's queue was cleared by a STOP")
-        else:
-            self._end(Outcome.INTERRUPTED, reason)
+        outcome, words = ABORT_OUTCOMES[event.cause]
+        self._end(outcome, words or event.reason)
+
+    def _on_status(self, status: Status) -> None:
+        job = self._job
+        if job is None or job.stop_refused is None or status.state in (BoardState.ESTOP, BoardState.FAULT):
+            return  # an ESTOP or FAULT is an abort with its own cause, which ends the job
+        self._end(Outcome.FAILED, f"the board refused STOP ({job.stop_refused}) in state {status.state.name}")
 
     def _on_confirmed(self, command: type[Message]) -> None:
         job = self._job
@@ -421,6 +440,13 @@ class Robot:
             return
         if job.finishing is Outcome.COMPLETED:  # every segment was executed: the STOP was a formality
             self._end(Outcome.COMPLETED, f"{job.finish_reason} (the closing STOP failed: {reason})")
+        elif command is Stop:
+            # Refused for the board's state: an ESTOP or a fault got there first, and the board's NACK
+            # (more urgent than its STATUS) may arrive before the STATUS that says which. Ask, and let
+            # that STATUS decide (see _on_status).
+            job.stop_refused = reason
+            self.session.request_status(asyncio.get_running_loop().time())
+            self._wakeup.set()
         else:
             self._end(Outcome.FAILED, f"the board refused {command.__name__.upper()}: {reason}")
 

@@ -8,7 +8,6 @@ import contextlib
 import csv
 import json
 import math
-import re
 import signal
 import threading
 import time
@@ -19,39 +18,11 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.processes import board, piezod, slcan_robot
+from tests.processes import Server, board, slcan_robot
 
 KEY = "e2e-key-" + "x" * 24
 NODE = 4
 SPEED_UM_S = 20.0
-
-
-class Server:
-    """`piezod serve` on an ephemeral port; its log is drained in a thread (and kept for messages)."""
-
-    def __init__(self, config: Path, state: Path) -> None:
-        self.process = piezod("serve", "--config", str(config), "--state-dir", str(state), "--port", "0")
-        self.log: list[str] = []
-        found = threading.Event()
-        self.url = ""
-
-        def drain() -> None:
-            assert self.process.stderr is not None
-            for line in self.process.stderr:
-                self.log.append(line)
-                match = re.search(r"API on (http://127\.0\.0\.1:\d+)", line)
-                if match:
-                    self.url = match.group(1)
-                    found.set()
-
-        threading.Thread(target=drain, daemon=True).start()
-        assert found.wait(30), "".join(self.log)
-        self.http = httpx.Client(base_url=self.url, headers={"X-API-Key": KEY}, timeout=10)
-
-    def stop(self, sig: int = signal.SIGTERM) -> int:
-        self.http.close()
-        self.process.send_signal(sig)
-        return self.process.wait(timeout=30)
 
 
 def config_file(path: Path, pty: str) -> Path:
@@ -90,6 +61,22 @@ def wait(server: Server, job_id: int, condition: Any, timeout_s: float = 60.0) -
 
 
 FINISHED = {"completed", "cancelled", "estopped", "failed", "interrupted"}
+
+
+def board_reports_holding(server: Server, job_id: int, reports: int, timeout_s: float = 10.0) -> int:
+    """Wait for ``reports`` more STATUS reports of the board (two frames each: STATUS, POSITION), every one of
+    them showing it in HOLD with nothing more executed; returns the job's executed count, which did not move."""
+    first = server.http.get("/v1/robots/stage").json()
+    done = server.http.get(f"/v1/jobs/{job_id}").json()["progress"]["segments_done"]
+    deadline = time.monotonic() + timeout_s
+    while True:
+        robot = server.http.get("/v1/robots/stage").json()
+        assert robot["board_state"] == "hold" and robot["done_seq"] == first["done_seq"], robot
+        assert server.http.get(f"/v1/jobs/{job_id}").json()["progress"]["segments_done"] == done
+        if robot["link_stats"]["frames_received"] >= first["link_stats"]["frames_received"] + 2 * reports:
+            return int(done)
+        assert time.monotonic() < deadline, robot
+        time.sleep(0.02)
 
 
 class Follower:
@@ -135,7 +122,7 @@ def lab(tmp_path: Path) -> Iterator[tuple[Server, Path, Path, Path]]:
     start = plan.start_point or start
     with board_at(log, start) as pty:
         config = config_file(tmp_path / "piezod.toml", pty)
-        server = Server(config, tmp_path / "state")
+        server = Server(config, tmp_path / "state", KEY)
         try:
             yield server, config, tmp_path / "state", log
         finally:
@@ -173,13 +160,14 @@ def test_the_lab_over_http(lab: tuple[Server, Path, Path, Path]) -> None:
     wait(server, long_id, lambda j: j["state"] == "running" and j["progress"]["segments_done"] > 5)
     paused = server.http.post(f"/v1/jobs/{long_id}/pause")
     assert paused.status_code == 200 and paused.json()["state"] == "paused"
-    time.sleep(0.2)
-    held = server.http.get(f"/v1/jobs/{long_id}").json()["progress"]["segments_done"]
-    time.sleep(0.5)
-    assert server.http.get(f"/v1/jobs/{long_id}").json()["progress"]["segments_done"] == held  # it stands still
-    assert server.http.get("/v1/robots/stage").json()["board_state"] == "hold"
+    paused_at = time.monotonic()  # the emulator's log is in the same clock (CLOCK_MONOTONIC, another process)
+    held = board_reports_holding(server, long_id, 5)  # five of the board's own reports, all in HOLD, none moving
+    resumed_at = time.monotonic()
     assert server.http.post(f"/v1/jobs/{long_id}/resume").json()["state"] == "running"
     wait(server, long_id, lambda j: j["progress"]["segments_done"] > held + 5)
+    with log.open(newline="") as file:  # the board's own account: nothing started while it was held
+        started = [float(r["started_at"]) for r in csv.DictReader(file)]
+    assert not [t for t in started if paused_at < t < resumed_at]
     cancelled = server.http.post(f"/v1/jobs/{long_id}/cancel").json()
     assert cancelled["state"] == "cancelled", cancelled
 
@@ -192,7 +180,9 @@ def test_the_lab_over_http(lab: tuple[Server, Path, Path, Path]) -> None:
     assert robot["estopped"] and server.http.get("/healthz").json()["status"] == "degraded"
     cleared = server.http.post("/v1/robots/stage/clear-fault")
     assert cleared.status_code == 200 and not cleared.json()["estopped"]
+    assert cleared.json()["queue"] == "held"  # nothing starts from where the ESTOP left the robot, until asked
     assert "piezod_estops_total 1.0" in server.http.get("/metrics").text
+    assert server.http.post("/v1/robots/stage/queue/resume").json()["queue"] == "idle"
 
     # 4. the daemon restarted under a running job: it stops the board, the job is interrupted, the queue goes on
     running = server.http.post("/v1/jobs", json=sine(-30.0, 30.0)).json()["id"]
@@ -200,7 +190,7 @@ def test_the_lab_over_http(lab: tuple[Server, Path, Path, Path]) -> None:
     wait(server, running, lambda j: j["state"] == "running" and j["progress"]["segments_done"] > 5)
     assert server.stop(signal.SIGTERM) == 0
     assert "stopping the robots" in "".join(server.log)
-    again = Server(config, state)
+    again = Server(config, state, KEY)
     try:
         interrupted = again.http.get(f"/v1/jobs/{running}").json()
         assert interrupted["state"] == "interrupted" and interrupted["reason"] == "the daemon was stopped"

@@ -8,14 +8,17 @@ by the tests that need one running.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import io
 import json
 import os
 import re
+import select
 import signal
 import socket
 import subprocess
 import sys
+import termios
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -112,6 +115,8 @@ def idle_robot(request: pytest.FixtureRequest) -> Iterator[None]:
             wait_for(client, job["id"], lambda j: j["state"] in FINISHED_STATES)
         if client.robot(ROBOT)["estopped"]:
             client.clear_fault(ROBOT)
+        if client.robot(ROBOT)["queue"] == "held":
+            client.resume_queue(ROBOT)
 
 
 def cli(
@@ -306,7 +311,10 @@ def test_estop_stops_a_running_job_and_clear_fault_releases_the_robot(
         cleared = cli(daemon, "clear-fault", ROBOT)
         assert cleared.returncode == 0, cleared.stderr
         assert cleared.stdout.startswith(f"{ROBOT}: board ") and "not estopped" in cleared.stdout
+        assert f"queue held (ESTOP by the user): `piezod queue resume {ROBOT}` runs it again" in cleared.stdout
         assert not client.robot(ROBOT)["estopped"]
+        resumed = cli(daemon, "queue", "resume", ROBOT)
+        assert resumed.returncode == 0 and resumed.stdout.strip() == f"{ROBOT}: queue idle", resumed
     assert run(daemon, capsys, "status").returncode == 0
 
 
@@ -398,11 +406,65 @@ def test_ctrl_c_without_a_terminal_detaches_and_leaves_the_job_running(daemon: D
     assert "Traceback" not in err and "cancel job" not in err  # nobody to ask
     assert "not cancelled" in err and f"`piezod cancel {job_id}`" in err and f"`piezod job {job_id}`" in err
     assert out == ""
-    time.sleep(0.3)
     with daemon.client() as client:
-        job = client.job(job_id)
+        detached_at = client.job(job_id)["progress"]["segments_done"]
+        job = wait_for(client, job_id, lambda j: j["progress"]["segments_done"] > detached_at + 3)  # it moves on
     assert job["state"] == "running", job
     assert job["progress"]["segments_done"] < job["progress"]["segments_total"]
+
+
+class Terminal:
+    """A command on a pseudo-terminal, as a person runs it: what it writes is read, keys are typed."""
+
+    def __init__(self, *argv: str) -> None:
+        self.master, slave = os.openpty()
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "piezod.cli", *argv], stdin=slave, stdout=slave, stderr=slave, env=CLI_ENV,
+            start_new_session=True,  # its own session: the pty is its controlling terminal, ^C its SIGINT
+            preexec_fn=lambda: fcntl.ioctl(0, termios.TIOCSCTTY, 0),
+        )  # fmt: skip
+        os.close(slave)
+        self.seen = ""
+
+    def expect(self, text: str, timeout_s: float = 20) -> str:
+        deadline = time.monotonic() + timeout_s
+        while text not in self.seen:
+            assert time.monotonic() < deadline, f"never saw {text!r} in {self.seen[-500:]!r}"
+            ready, _, _ = select.select([self.master], [], [], 0.1)
+            if ready:
+                with contextlib.suppress(OSError):  # EIO once the command has exited
+                    self.seen += os.read(self.master, 4096).decode(errors="replace")
+        return self.seen
+
+    def type(self, keys: str) -> None:
+        os.write(self.master, keys.encode())
+
+    def close(self) -> int:
+        code = self.process.wait(timeout=20)
+        os.close(self.master)
+        return code
+
+
+def test_ctrl_c_on_a_terminal_holds_the_robot_while_it_asks(daemon: Daemon) -> None:
+    terminal = Terminal("submit", *LONG, "--url", daemon.url)
+    with daemon.client() as client:
+        terminal.expect(" running [")  # the progress line
+        job_id = int(re.findall(r"job (\d+) running", terminal.seen)[0])
+        wait_for(client, job_id, moving)
+        terminal.type("\x03")  # Ctrl-C
+        terminal.expect("cancel it? [y/N]")
+        assert f"job {job_id} is paused: the robot stands still" in terminal.seen
+        assert client.job(job_id)["state"] == "paused" and client.robot(ROBOT)["board_state"] == "hold"
+        held_at = client.job(job_id)["progress"]["segments_done"]
+        terminal.type("n\n")
+        terminal.expect("resumed; following it again")
+        wait_for(client, job_id, lambda j: j["state"] == "running" and j["progress"]["segments_done"] > held_at)
+        terminal.type("\x03")
+        terminal.expect("cancel it? [y/N]", timeout_s=20)
+        terminal.type("y\n")
+        terminal.expect(f"job {job_id} cancelled")
+        assert terminal.close() == 1  # the job did not complete
+        assert client.job(job_id)["state"] == "cancelled"
 
 
 # --- without the daemon ---------------------------------------------------------------------------------------

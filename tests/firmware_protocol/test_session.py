@@ -25,6 +25,7 @@ from firmware_protocol import (
     Stop,
 )
 from firmware_protocol.session import (
+    AbortCause,
     BoardFaulted,
     BoardReset,
     CommandConfirmed,
@@ -172,7 +173,8 @@ def test_estop_stops_everything_and_latches() -> None:
     assert t.board.current_segment() is None and not t.board.queue
     assert t.host.window() == 0
     t.run_until(lambda: t.host.status is not None and t.host.status.state is BoardState.ESTOP, 1.0)
-    assert any(isinstance(e, StreamAborted) for e in t.host_events)
+    aborts = [e for e in t.host_events if isinstance(e, StreamAborted)]
+    assert aborts and aborts[-1].cause is AbortCause.ESTOP  # typed: the reason's words are for people
     # latched: START is refused until CLEAR_FAULT
     t.host.command(Start, t.now)
     assert t.run_until(lambda: any(isinstance(e, CommandFailed) for e in t.host_events), 1.0)
@@ -205,6 +207,7 @@ def test_hold_resume_and_stop() -> None:
     assert t.run_until(lambda: sum(isinstance(e, CommandConfirmed) for e in t.host_events) == 4, 1.0)
     confirmed = [e.command for e in t.host_events if isinstance(e, CommandConfirmed)]
     assert confirmed == [Start, Hold, Resume, Stop]
+    assert [e.cause for e in t.host_events if isinstance(e, StreamAborted)] == [AbortCause.STOPPED]
     assert t.executed == sorted(set(t.executed)), "no segment twice"
 
 
@@ -286,7 +289,7 @@ def test_silent_board_is_a_lost_link() -> None:
     t.link.faults.drop = 1.0  # unplugged
     assert t.run_until(lambda: t.host.state is HostState.LOST, 2.0)
     assert any(isinstance(e, LinkLost) for e in t.host_events)
-    assert any(isinstance(e, StreamAborted) for e in t.host_events)
+    assert [e.cause for e in t.host_events if isinstance(e, StreamAborted)] == [AbortCause.LINK_LOST]
     # and the board, unfed, stops itself
     assert t.run_until(lambda: t.board.state is BoardState.FAULT, 2.0)
 

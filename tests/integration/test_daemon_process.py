@@ -70,6 +70,17 @@ def executed(log: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(file))
 
 
+def until_cut_short(log: Path, timeout_s: float = 10.0) -> list[dict[str, str]]:
+    """The board's log once its last segment was cut short (not completed): what its watchdog does."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        rows = executed(log)
+        if rows and rows[-1]["completed"] == "0":
+            return rows
+        assert time.monotonic() < deadline, rows[-3:]
+        time.sleep(0.05)
+
+
 def stop(daemon: subprocess.Popen[str]) -> str:
     daemon.send_signal(signal.SIGTERM)
     _, err = daemon.communicate(timeout=30)
@@ -116,9 +127,7 @@ def test_sigkill_mid_job_then_restart_interrupts_it_and_the_queue_carries_on(tmp
         finally:
             daemon.send_signal(signal.SIGKILL)
             daemon.wait(timeout=10)
-        time.sleep(1.0)  # longer than the board's watchdog (0.5 s)
-        before_restart = executed(log)
-        assert before_restart[-1]["completed"] == "0"  # the watchdog cut the segment in progress short
+        before_restart = until_cut_short(log)  # the board's watchdog (0.5 s) ends the segment in progress
         assert store.get(first.id).state is JobState.RUNNING  # as the killed daemon left it
         daemon = piezod("serve", "--config", str(config), "--state-dir", str(state), "--port", "0")
         try:

@@ -16,7 +16,14 @@ import pytest
 from firmware_protocol import BoardState
 from piezod.daemon.config import parse_config
 from piezod.daemon.daemon import Daemon
-from piezod.errors import CurveError, ExpressionError, JobNotFoundError, JobStateError, ParameterError
+from piezod.errors import (
+    BoardUnavailableError,
+    CurveError,
+    ExpressionError,
+    JobNotFoundError,
+    JobStateError,
+    ParameterError,
+)
 from piezod.jobs.model import Job, JobRequest, Progress
 from piezod.jobs.states import JobState
 from piezod.jobs.store import JobStore
@@ -149,18 +156,37 @@ async def test_cancel_pause_resume(tmp_path: Path) -> None:
         assert [e.state for e in d.manager.events(queued.id)] == [JobState.QUEUED, JobState.CANCELLED]
 
 
-async def test_estop_ends_the_job_and_the_queue_waits_for_the_fault_to_be_cleared(tmp_path: Path) -> None:
+async def test_estop_ends_the_job_and_holds_the_queue_until_a_person_resumes_it(tmp_path: Path) -> None:
     async with daemon(tmp_path, robot("a", **SLOW)) as d:
         first = d.manager.submit(request())
         second = d.manager.submit(request(curve={**SINE, "x_end": -2 * math.pi}))
         await until(d, first.id, lambda j: j.progress.segments_done > 3)
         assert d.manager.estop() == ["a"]
         assert (await until(d, first.id, finished)).state is JobState.ESTOPPED
-        await asyncio.sleep(0.5)
-        assert d.manager.get(second.id).state is JobState.QUEUED  # it waits: the robot is latched
+        view = d.manager.robot_view("a")
+        assert (view.queue, view.queue_reason, view.next_job) == ("held", "ESTOP by the user", second.id)
         assert d.emulators["a"].board.state is BoardState.ESTOP
+        with pytest.raises(BoardUnavailableError, match="estopped"):
+            d.manager.resume_queue("a")  # the board first
         await d.manager.clear_fault("a")
+        # the board is clear, the queue still held: nothing starts from wherever the robot now stands
+        assert d.manager.robot_view("a").queue == "held" and d.manager.get(second.id).state is JobState.QUEUED
+        assert d.manager.resume_queue("a") == second.id
         assert (await until(d, second.id, finished)).state is JobState.COMPLETED
+        assert d.manager.robot_view("a").queue == "idle"
+
+
+async def test_a_held_queue_stays_held_across_a_restart(tmp_path: Path) -> None:
+    async with daemon(tmp_path, robot("a", **SLOW)) as d:
+        d.manager.estop("a")
+        waiting = d.manager.submit(request())
+        assert d.manager.robot_view("a").queue == "held"
+    async with daemon(tmp_path, robot("a", **SLOW)) as d:
+        view = d.manager.robot_view("a")
+        assert (view.queue, view.queue_reason, view.next_job) == ("held", "ESTOP by the user", waiting.id)
+        await d.robots["a"].wait_connected()
+        d.manager.resume_queue("a")  # a new emulator: not estopped
+        assert (await until(d, waiting.id, finished, 60.0)).state is JobState.COMPLETED
 
 
 async def test_a_plan_that_cannot_reach_the_goal_fails_with_the_reason(tmp_path: Path) -> None:

@@ -257,7 +257,7 @@ def test_committed_jobs_survive_reopening_and_are_seen_by_a_second_store(store: 
 
 
 def test_the_connection_is_set_up_for_durability(store: JobStore) -> None:
-    conn = store._conn  # these settings belong to the connection, so only the store's own can show them
+    conn = store._writer  # these settings belong to the connection, so only the store's own can show them
     assert conn is not None
     pragmas = {name: conn.execute(f"PRAGMA {name}").fetchone()[0] for name in ("journal_mode", "synchronous")}
     assert pragmas == {"journal_mode": "wal", "synchronous": 1}  # 1: NORMAL for progress and transitions
@@ -388,3 +388,57 @@ def test_methods_need_an_open_store(path: Path) -> None:
         store.add(request(), at=1.0)
     with pytest.raises(StoreError, match="is not open"):
         store.list_jobs()
+
+
+def test_a_database_of_schema_1_is_brought_up_to_date_and_keeps_its_jobs(path: Path) -> None:
+    path.parent.mkdir(parents=True)
+    raw = sqlite3.connect(path)
+    raw.executescript((Path(__file__).parent / "fixtures" / "schema-1.sql").read_text(encoding="utf-8"))
+    raw.execute(
+        "INSERT INTO jobs (robot, state, reason, request, created_at, updated_at, segments_done)"
+        " VALUES ('robot1', 'completed', 'done', ?, 1.0, 2.0, 7)",
+        (request(name="old").model_dump_json(),),
+    )
+    raw.execute("PRAGMA user_version = 1")
+    raw.commit()
+    raw.close()
+    with JobStore(path) as store:
+        old = store.get(1)
+        assert old.request.name == "old" and old.progress.segments_done == 7 and old.progress.board_done_seq is None
+        job = store.add(request(), at=3.0)
+        store.update_progress(job.id, Progress(10, 4, 3, 1, (0.0, 0.0), board_boot_id=0x1234, board_done_seq=8190), 4.0)
+        assert store.get(job.id).progress.board_done_seq == 8190
+        assert store.reserve("event ids", 100) == 1
+    raw = sqlite3.connect(path)
+    assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 2
+    raw.close()
+
+
+def test_reserved_numbers_are_never_given_out_twice_even_across_a_reopening(path: Path) -> None:
+    with JobStore(path) as store:
+        assert store.reserve("event ids", 1000) == 1
+        assert store.reserve("event ids", 1000) == 1001
+        assert store.reserve("other", 5) == 1
+    with JobStore(path) as store:
+        assert store.reserve("event ids", 10) == 2001
+
+
+def test_a_held_queue_is_remembered_until_released(path: Path) -> None:
+    with JobStore(path) as store:
+        store.hold_queue("robot1", "ESTOP by the user", 5.0)
+        assert store.held_queues() == {"robot1": ("ESTOP by the user", 5.0)}
+    with JobStore(path) as store:
+        assert store.held_queues() == {"robot1": ("ESTOP by the user", 5.0)}
+        store.release_queue("robot1")
+        assert store.held_queues() == {}
+
+
+def test_a_state_is_amended_when_more_is_learnt_without_a_new_transition(store: JobStore) -> None:
+    job = store.add(request(), at=1.0)
+    drive(store, job.id, S.PLANNING, S.READY, S.RUNNING, S.INTERRUPTED)
+    amended = store.amend(
+        job.id, "link lost: 120 of 300 segments executed (the board's count)", Progress(300, 200, 120), 9.0
+    )
+    assert amended.state is S.INTERRUPTED and amended.progress.segments_done == 120
+    assert [e.state for e in store.events(job.id)][-1] is S.INTERRUPTED
+    assert store.events(job.id)[-1].reason == amended.reason

@@ -19,6 +19,12 @@ from piezod.streaming import Outcome, StreamConfig
 from .harness import CALIBRATION, EPSILON, SIN, Rig, rig, sine_plan, steady
 
 
+async def board_reports(rig_: Rig, count: int) -> None:
+    """Wait until the board has sent ``count`` more STATUS reports (with their POSITION): its own clock, not ours."""
+    sent = rig_.emulator.link.stats.frames_sent
+    await rig_.until(lambda: rig_.emulator.link.stats.frames_sent >= sent + 2 * count, 5.0)
+
+
 def assert_exactly_once_in_order(rig_: Rig, count: int) -> None:
     done = rig_.completed()
     assert [e.seq for e in done] == list(range(count)), "every segment executed once, in order"
@@ -102,19 +108,17 @@ async def test_estop_overtakes_everything_and_stays_latched() -> None:
     async with rig(execution_speed=1.0) as r:
         job = asyncio.ensure_future(r.robot.stream(steady(400, 20_000)))
         await r.until(lambda: len(r.completed()) >= 3)
-        loop = asyncio.get_running_loop()
-        called_at = loop.time()
+        heard = r.emulator.link.stats.frames_received
         r.robot.estop("test")
+        assert r.emulator.link.stats.frames_received == heard + 1  # it left in this very step of the loop
         result = await job
         assert result.outcome is Outcome.ESTOPPED and result.reason == "test"
         await r.until(lambda: r.emulator.board.state is BoardState.ESTOP, 1.0)
-        stopped_at = loop.time()
-        assert stopped_at - called_at < 0.05
         cut = r.emulator.log[-1]
         assert not cut.completed and cut.duration_us == 20_000  # the segment in progress was cut short
         assert r.emulator.board.current_segment() is None and not r.emulator.board.queue
         executed = len(r.emulator.log)
-        await asyncio.sleep(0.1)
+        await board_reports(r, 3)
         assert len(r.emulator.log) == executed  # nothing more ran
         with pytest.raises(BoardUnavailableError, match="estopped"):
             await r.robot.stream(steady(3))
@@ -128,9 +132,8 @@ async def test_hold_and_resume_lose_nothing() -> None:
         job = asyncio.ensure_future(r.robot.stream(steady(100, 10_000)))
         await r.until(lambda: len(r.completed()) >= 10)
         await r.robot.hold()
-        await asyncio.sleep(0.05)
         held = len(r.completed())
-        await asyncio.sleep(0.2)
+        await board_reports(r, 3)
         assert len(r.completed()) == held  # excitation off while held
         assert r.emulator.board.state is BoardState.HOLD
         await r.robot.resume()
@@ -159,7 +162,7 @@ async def test_a_board_reset_interrupts_and_nothing_is_resent_into_the_new_boot(
         result = await job
         assert result.outcome is Outcome.INTERRUPTED
         assert "reset" in result.reason and "nothing was resent" in result.reason
-        await asyncio.sleep(0.3)
+        await r.until(lambda: r.robot.session.boot_id == r.emulator.board.boot_id, 2.0)  # the host knows the new boot
         new_boot = r.emulator.board.boot_id
         assert new_boot != old_boot
         assert r.emulator.board.stats.segments_accepted == 0  # the new boot never got one of the old job's
@@ -228,7 +231,7 @@ async def test_boards_that_do_not_fit_are_refused_before_anything_is_sent() -> N
 async def test_no_board_is_a_clear_error() -> None:
     async with rig(node_id=1, config=StreamConfig(connect_timeout_s=0.3)) as r:
         r.emulator.stop()
-        await asyncio.sleep(0.1)
+        await r.until(lambda: not r.emulator.link.is_open, 2.0)
         r.robot.session.connect(asyncio.get_running_loop().time())
         r.robot._connected.clear()
         with pytest.raises(BoardUnavailableError, match="no board at node 1"):

@@ -7,8 +7,6 @@ from fastapi import APIRouter, Response
 from piezod import __version__
 from piezod.api.routes import Context
 from piezod.api.schemas import HealthOut
-from piezod.api.views import robot_brief
-from piezod.errors import StoreError
 
 
 def router(context: Context) -> APIRouter:
@@ -17,13 +15,9 @@ def router(context: Context) -> APIRouter:
 
     @routes.get("/healthz", response_model=HealthOut)
     async def health() -> HealthOut:
-        """The daemon, its database, and each robot's link and board."""
-        try:
-            manager.store.count_jobs()
-            database = "ok"
-        except StoreError as err:
-            database = str(err)
-        robots = {view.robot.name: robot_brief(view.robot) for view in manager.robot_views()}
+        """The daemon, its database (``degraded`` while changes cannot be stored), each robot's link and board."""
+        database = manager.database_problem or "ok"
+        robots = {name: manager.robot_event(name) for name in manager.slots}
         healthy = database == "ok" and all(r["connected"] and not r["estopped"] for r in robots.values())
         return HealthOut(status="ok" if healthy else "degraded", version=__version__, database=database, robots=robots)
 

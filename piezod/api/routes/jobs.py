@@ -95,17 +95,24 @@ def router(context: Context) -> APIRouter:
 
     @routes.post("/v1/jobs/{job_id}/cancel", response_model=JobOut, dependencies=list(context.changes))
     async def cancel(job_id: JobId) -> JobOut:
+        """Cancel a job: a running one stops where it is. 503 if its new state could not be stored (yet)."""
         await manager.cancel(job_id)
-        return job_out(await _settled(context, job_id))
+        view = await _settled(context, job_id)
+        await manager.stored(job_id, "cancelled")
+        return job_out(view)
 
     @routes.post("/v1/jobs/{job_id}/pause", response_model=JobOut, dependencies=list(context.changes))
     async def pause(job_id: JobId) -> JobOut:
+        """Pause (HOLD) a running job where it is."""
         await manager.pause(job_id)
+        await manager.stored(job_id, "paused")
         return job_out(manager.view(job_id))
 
     @routes.post("/v1/jobs/{job_id}/resume", response_model=JobOut, dependencies=list(context.changes))
     async def resume(job_id: JobId) -> JobOut:
+        """Resume a paused job."""
         await manager.resume(job_id)
+        await manager.stored(job_id, "resumed")
         return job_out(manager.view(job_id))
 
     return routes
