@@ -21,6 +21,7 @@
     ├── JobError                   a job cannot do what was asked
     │   ├── JobNotFoundError       no job with that id (or no robot with that name)
     │   └── JobStateError          not allowed in the job's state (cancel a completed job, ...)
+    ├── BusyError                  as much of this is being done as the daemon does at once: try again
     ├── StoreError                 the job database failed: reported, never swallowed
     └── ClientError                the REST API refused a request, or the daemon cannot be reached
 
@@ -125,6 +126,14 @@ class JobNotFoundError(JobError):
 
 class JobStateError(JobError):
     """The request is not allowed in the job's present state."""
+
+
+class BusyError(PiezodError):
+    """The daemon is doing as much of this as it does at once (``per_client``: for this client): try again soon."""
+
+    def __init__(self, message: str, *, per_client: bool = False) -> None:
+        super().__init__(message)
+        self.per_client = per_client
 
 
 class StoreError(PiezodError):

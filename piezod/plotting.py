@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,15 +19,18 @@ from matplotlib.figure import Figure
 from piezod.errors import InputError
 from piezod.planning.curves import Curve
 from piezod.planning.plan import Plan
+from piezod.planning.tube import CurveDistance
 
 PLOT_FORMATS = (".png", ".svg", ".pdf")
 _SECTOR_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
                    "#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#393b79", "#637939")  # fmt: skip
 
 
-def tube_lines(curve: Curve, epsilon: float, count: int = 2000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def tube_lines(
+    curve: Curve, epsilon: float, count: int = 2000, q_range: tuple[float, float] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The curve, g* and g** as (count, 2) polylines (g* = C + εN on the curve's upper side)."""
-    centre, left, right, _ = _sides(curve, epsilon, count)
+    centre, left, right, _ = _sides(curve, epsilon, count, q_range)
     return (centre, left, right) if curve.upper_side > 0 else (centre, right, left)
 
 
@@ -40,9 +44,10 @@ def tube_outline(curve: Curve, epsilon: float, count: int = 2000) -> np.ndarray:
 
 
 def _sides(
-    curve: Curve, epsilon: float, count: int
+    curve: Curve, epsilon: float, count: int, q_range: tuple[float, float] | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    q = np.linspace(curve.q_start, curve.q_end, count)
+    q_start, q_end = q_range if q_range is not None else (curve.q_start, curve.q_end)
+    q = np.linspace(q_start, q_end, count)
     x, y, dx, dy, _, _ = curve.evaluate(q)
     w = np.hypot(dx, dy)
     tangent = np.column_stack((dx / w, dy / w))
@@ -93,7 +98,8 @@ def draw_plan(
     ax.set_xlabel(f"x{suffix}")
     ax.set_ylabel(f"y{suffix}")
     heading = title or plan.curve
-    ax.set_title(f"{heading}\nn = {plan.switching_points}, {plan.status}, ε = {epsilon:g}", fontsize=9)
+    length = f"ε = {epsilon:g} {unit}".rstrip()
+    ax.set_title(f"{heading}\nplan: n = {plan.switching_points} legs, {length}, {plan.status}", fontsize=9)
     ax.legend(fontsize=6, loc="best")
 
 
@@ -130,19 +136,124 @@ def plan_png(
     title: str,
     unit: str = "",
     executed: np.ndarray | None = None,
+    executed_label: str = "executed (estimated)",
     dpi: int = 110,
 ) -> bytes:
-    """A plan's picture as PNG bytes, with ``title`` above the plan's own.
+    """A job's picture as PNG bytes: the plan with ``title`` (the job and its state) above it, an inset of its
+    worst stretch, and a second panel with the deviation from the curve along its length.
 
     It takes the curve's factory (``JobRequest.build_curve``), not the curve, because it runs in
     worker processes (``piezod.daemon.workers``) and a parsed expression does not pickle.
     """
-    figure = plan_figure(build_curve(), plan, unit=unit, executed=executed)
-    axes = figure.axes[0]
-    axes.set_title(f"{title}\n{axes.get_title()}", fontsize=9)
+    curve = build_curve()
+    figure = _figure(8, 9.5)
+    grid = figure.add_gridspec(2, 1, height_ratios=(2.2, 1))
+    top, bottom = figure.add_subplot(grid[0]), figure.add_subplot(grid[1])
+    draw_plan(top, curve, plan, unit=unit, executed=executed, executed_label=executed_label)
+    top.set_title(f"{title}\n{top.get_title()}", fontsize=9)
+    epsilon = plan.settings.epsilon
+    planned = deviation_profile(curve, plan.path(), epsilon)
+    bottom.plot(planned.arc_um, planned.distance_um, color="#1f77b4", linewidth=0.8, label="planned legs")
+    worst = planned
+    if executed is not None and len(executed) > 1:
+        done = deviation_profile(curve, executed, epsilon)
+        bottom.plot(done.arc_um, done.distance_um, color="#4b0082", linewidth=0.8, linestyle=(0, (2, 1)),
+                    label=executed_label)  # fmt: skip
+        worst = done if done.worst_um > planned.worst_um else planned
+    bottom.axhline(epsilon, color="#d62728", linewidth=0.8, linestyle="--", label=f"ε = {epsilon:g} {unit}".rstrip())
+    bottom.set_xlim(0, max(planned.curve_length_um, 1e-12))
+    bottom.set_ylim(0, max(epsilon, worst.worst_um) * 1.15)
+    suffix = f" [{unit}]" if unit else ""
+    bottom.set_xlabel(f"along the curve{suffix}")
+    bottom.set_ylabel(f"distance from the curve{suffix}")
+    bottom.grid(True, linewidth=0.3)
+    bottom.legend(fontsize=7, loc="upper right")
+    bottom.set_title(
+        f"deviation: worst {worst.worst_um:.4g} {unit} at {worst.worst_arc_um:.4g} {unit} along", fontsize=9
+    )
+    _inset_of_worst(top, curve, plan, executed, worst, unit)
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=dpi)
     return buffer.getvalue()
+
+
+@dataclass(frozen=True)
+class DeviationProfile:
+    """A path's distance from its curve at each sample, against how far along the curve its foot point lies."""
+
+    arc_um: np.ndarray
+    distance_um: np.ndarray
+    points_um: np.ndarray  # the samples themselves
+    curve_length_um: float
+
+    @property
+    def worst_um(self) -> float:
+        return float(self.distance_um.max()) if len(self.distance_um) else 0.0
+
+    @property
+    def worst_arc_um(self) -> float:
+        return float(self.arc_um[int(np.argmax(self.distance_um))]) if len(self.arc_um) else 0.0
+
+    @property
+    def worst_point_um(self) -> tuple[float, float]:
+        x, y = self.points_um[int(np.argmax(self.distance_um))]
+        return float(x), float(y)
+
+
+def deviation_profile(
+    curve: Curve, path_um: np.ndarray, epsilon: float, max_samples: int = 200_000
+) -> DeviationProfile:
+    """Sample the polyline ``path_um`` (every ε/4, at most ``max_samples`` points) and measure each sample's
+    distance from the curve (``planning.tube.CurveDistance``), against arc length along the curve."""
+    path = np.asarray(path_um, dtype=np.float64).reshape(-1, 2)
+    lengths = np.hypot(*np.diff(path, axis=0).T)
+    total = float(lengths.sum())
+    spacing = max(epsilon / 4, total / max_samples) if total > 0 else epsilon
+    per_piece = np.maximum(np.ceil(lengths / spacing).astype(int), 1)
+    piece = np.repeat(np.arange(len(lengths)), per_piece)
+    offsets = np.concatenate(([0], np.cumsum(per_piece)[:-1]))
+    tau = (np.arange(len(piece)) - np.repeat(offsets, per_piece)) / np.repeat(per_piece, per_piece)
+    samples = np.vstack((path[piece] + tau[:, None] * (path[piece + 1] - path[piece]), path[-1:]))
+    distance, foot_q = CurveDistance(curve, epsilon / 4)(samples)
+    q = np.linspace(curve.q_start, curve.q_end, 20_001)
+    x, y, *_ = curve.evaluate(q)
+    arc = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))))
+    ascending = q if q[-1] >= q[0] else q[::-1]
+    along = np.interp(foot_q, ascending, arc if q[-1] >= q[0] else arc[::-1])
+    return DeviationProfile(along, distance, samples, float(arc[-1]))
+
+
+def _inset_of_worst(
+    ax: Axes, curve: Curve, plan: Plan, executed: np.ndarray | None, worst: DeviationProfile, unit: str
+) -> None:
+    """A close look at the worst stretch: ±6 ε around its point, with a tube drawn finely there."""
+    epsilon = plan.settings.epsilon
+    cx, cy = worst.worst_point_um
+    half = 6 * epsilon
+    inset = ax.inset_axes((0.66, 0.64, 0.33, 0.33))
+    _, q_at = CurveDistance(curve, epsilon / 4)(np.array([[cx, cy]]))
+    span = (curve.q_end - curve.q_start) * min(1.0, 4 * half / max(plan.total_length, half))
+    q_lo = max(min(curve.q_start, curve.q_end), float(q_at[0]) - span)
+    q_hi = min(max(curve.q_start, curve.q_end), float(q_at[0]) + span)
+    centre, upper, lower = tube_lines(curve, epsilon, 600, (q_lo, q_hi))
+    inset.fill(np.concatenate((upper[:, 0], lower[::-1, 0])), np.concatenate((upper[:, 1], lower[::-1, 1])),
+               color="#dddddd", alpha=0.6, linewidth=0)  # fmt: skip
+    inset.plot(centre[:, 0], centre[:, 1], color="black", linewidth=0.8)
+    for j in range(1, plan.settings.sectors + 1):
+        mask = plan.sectors == j
+        if mask.any():
+            xs = np.column_stack((plan.starts[mask, 0], plan.ends[mask, 0], np.full(mask.sum(), np.nan))).ravel()
+            ys = np.column_stack((plan.starts[mask, 1], plan.ends[mask, 1], np.full(mask.sum(), np.nan))).ravel()
+            inset.plot(xs, ys, color=_SECTOR_COLOURS[(j - 1) % len(_SECTOR_COLOURS)], linewidth=1.2)
+    if executed is not None and len(executed) > 1:
+        inset.plot(executed[:, 0], executed[:, 1], color="#4b0082", linewidth=0.8, linestyle=(0, (2, 2)))
+    inset.plot([cx], [cy], marker="x", color="#d62728", markersize=6)
+    inset.set_xlim(cx - half, cx + half)
+    inset.set_ylim(cy - half, cy + half)
+    inset.set_aspect("equal", adjustable="box")
+    inset.tick_params(labelsize=5)
+    inset.set_title(f"worst stretch (±{half:g} {unit})".replace(" )", ")"), fontsize=6)
+    ax.indicate_inset_zoom(inset, edgecolor="0.4", linewidth=0.6)
 
 
 def panels_figure(panels: Sequence[tuple[str, Curve, Plan]], columns: int = 2) -> Figure:

@@ -229,7 +229,7 @@ SANDBOXED = textwrap.dedent(
         await daemon.start()
         try:
             curve = {"kind": "function", "expr": "sin(x)", "x_start": -3.14, "x_end": 3.14}
-            submitted = daemon.manager.submit(JobRequest.model_validate({"robot": "a", "curve": curve}))
+            submitted = await daemon.manager.submit(JobRequest.model_validate({"robot": "a", "curve": curve}))
             for _ in range(2000):
                 done = daemon.manager.get(submitted.id)
                 if done.state.is_finished:

@@ -11,6 +11,7 @@ import secrets
 
 from fastapi import Depends, FastAPI, HTTPException
 from fastapi.security import APIKeyHeader
+from fastapi_offline import FastAPIOffline
 
 from piezod import __version__
 from piezod.api.errors import API_KEY_HEADER, install_error_handlers
@@ -26,7 +27,8 @@ def create_app(daemon: Daemon, *, api_key: str | None = None, max_body_bytes: in
     """The API for ``daemon`` (already started by the caller)."""
     metrics = Metrics(daemon)
     plotters = ChildPool(1, preload=["piezod.plotting"])  # matplotlib is CPU-bound Python too
-    app = FastAPI(
+    # the docs' assets (Swagger UI, ReDoc) come from the package, not from a CDN: labs work offline
+    app = FastAPIOffline(
         title="piezod",
         version=__version__,
         description="Plan and run trajectories of mobile piezorobots by the switching leg method. "
@@ -47,7 +49,7 @@ def create_app(daemon: Daemon, *, api_key: str | None = None, max_body_bytes: in
         if not secrets.compare_digest(given.encode(), api_key.encode()):
             raise HTTPException(401, "wrong API key")
 
-    context = Context(daemon, daemon.manager, [Depends(require_key)], metrics, plotters)
+    context = Context(daemon, daemon.manager, [Depends(require_key)], metrics, plotters, daemon.manager.pacer)
     for area in (jobs, robots, events, health):
         app.include_router(area.router(context))
     return app

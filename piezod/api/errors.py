@@ -18,6 +18,7 @@ from starlette.routing import Match
 
 from piezod.errors import (
     BoardError,
+    BusyError,
     InputError,
     JobNotFoundError,
     JobStateError,
@@ -30,6 +31,7 @@ from piezod.errors import (
 log = logging.getLogger(__name__)
 
 API_KEY_HEADER = "X-API-Key"
+RETRY_AFTER_S = 1
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -75,6 +77,13 @@ def install_error_handlers(app: FastAPI) -> None:
             return body(status, str(err), getattr(err, "field", None))
 
         app.add_exception_handler(kind, piezod_error)  # type: ignore[arg-type]
+
+    @app.exception_handler(BusyError)
+    async def busy(request: Request, err: BusyError) -> JSONResponse:
+        # 429 when this client has as much in flight as it may, 503 when the daemon has: either way, again soon
+        response = body(429 if err.per_client else 503, str(err))
+        response.headers["Retry-After"] = str(RETRY_AFTER_S)
+        return response
 
     @app.exception_handler(PiezodError)
     async def other(request: Request, err: PiezodError) -> JSONResponse:

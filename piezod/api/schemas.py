@@ -38,20 +38,34 @@ class TimingsOut(BaseModel):
     running_s: float | None = Field(description="time since it started (until it finished)")
 
 
-class JobOut(BaseModel):
+class CurveBriefOut(BaseModel):
+    kind: Literal["function", "parametric", "polyline"]
+    description: str = Field(description="one line, with its units: 'y = sin(x), x from -3.14 to 3.14 µm'")
+
+
+class JobSummaryOut(BaseModel):
+    """A job as listings show it: small, whatever its curve (the request itself is in GET /v1/jobs/{id})."""
+
     id: int
     robot: str
     state: JobState
     reason: str
     name: str | None
-    request: JobRequest
+    curve: CurveBriefOut
+    epsilon_um: float
     progress: ProgressOut
     timings: TimingsOut
     plan: dict[str, Any] | None = Field(description="the plan's summary once planned")
 
 
+class JobOut(JobSummaryOut):
+    """A job in full: its summary and the request as it was submitted."""
+
+    request: JobRequest
+
+
 class JobListOut(BaseModel):
-    jobs: list[JobOut]
+    jobs: list[JobSummaryOut]
     total: int
     limit: int
     offset: int
@@ -81,6 +95,17 @@ class PlanOut(BaseModel):
     short_legs: list[dict[str, float]] = Field(description="the first 100 of them")
     warnings: list[str]
     legs: list[LegOut] | None = Field(description="omitted with ?legs=false")
+
+
+class TraceOut(BaseModel):
+    """The path a job's robot followed, as far as it got."""
+
+    job: int
+    source: Literal["estimated", "measured"] = Field(
+        description="estimated: dead reckoning from the segments the board executed; measured: from a tracker"
+    )
+    unit: str
+    points_um: list[list[float]] = Field(description="[x, y] in order: the start, then the end of every segment")
 
 
 class LinkStatsOut(BaseModel):
@@ -162,4 +187,6 @@ class HealthOut(BaseModel):
     robots: dict[str, dict[str, Any]]
 
 
-ERRORS: dict[int | str, dict[str, Any]] = {code: {"model": ErrorBody} for code in (400, 401, 404, 409, 413, 422, 503)}
+ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorBody} for code in (400, 401, 404, 409, 413, 422, 429, 503)
+}

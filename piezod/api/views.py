@@ -5,19 +5,20 @@ Pure conversions: a ``JobView`` or ``RobotView`` from the job manager in, a resp
 
 from __future__ import annotations
 
+import json
 import time
+from collections.abc import AsyncIterator
 from typing import Any
 
+from piezod.api.documents import json_with_array, leg_rows
 from piezod.api.schemas import (
     CalibrationOut,
-    JobOut,
-    LegOut,
     LinkStatsOut,
     PlanOut,
-    ProgressOut,
     RobotOut,
-    TimingsOut,
 )
+from piezod.daemon.pacing import Pacer
+from piezod.errors import JobError
 from piezod.jobs.states import JobState
 from piezod.jobs.views import JobView, RobotView
 from piezod.planning.plan import Plan
@@ -25,7 +26,9 @@ from piezod.planning.sectors import sector_angles_deg
 from piezod.segments import Calibration
 
 
-def job_out(view: JobView) -> JobOut:
+def job_summary(view: JobView, *, full_plan: bool = False) -> dict[str, Any]:
+    """A job as listings show it, as JobSummaryOut's JSON object (plain data: a listing builds a thousand of them);
+    its plan summary without the list of short legs, unless ``full_plan``."""
     job = view.job
     p = job.progress
     sent, acked, done, leg, position = p.segments_sent, p.segments_done, p.segments_done, p.legs_done, p.position_um
@@ -35,32 +38,45 @@ def job_out(view: JobView) -> JobOut:
         lp = view.live
         sent, acked, done, leg, position = lp.segments_sent, lp.segments_acked, lp.segments_done, lp.leg, lp.position_um
     end = view.finished_at if view.finished_at is not None else time.time()
-    return JobOut(
-        id=job.id,
-        robot=job.robot,
-        state=job.state,
-        reason=job.reason,
-        name=job.request.name,
-        request=job.request,
-        progress=ProgressOut(
-            segments_total=p.segments_total,
-            segments_sent=sent,
-            segments_acked=acked,
-            segments_done=done,
-            leg=leg,
-            position_um=list(position) if position is not None else None,
-            planning_fraction=view.planning_fraction,
-        ),
-        timings=TimingsOut(
-            created_at=job.created_at,
-            updated_at=job.updated_at,
-            started_at=view.started_at,
-            finished_at=view.finished_at,
-            estimated_duration_s=(job.plan_summary or {}).get("duration_s"),
-            running_s=end - view.started_at if view.started_at is not None else None,
-        ),
-        plan=job.plan_summary,
-    )
+    plan = job.plan_summary
+    if plan is not None and not full_plan:
+        plan = {k: v for k, v in plan.items() if k != "short_legs"}
+    return {
+        "id": job.id,
+        "robot": job.robot,
+        "state": str(job.state),
+        "reason": job.reason,
+        "name": job.brief.name,
+        "curve": {"kind": job.brief.curve_kind, "description": job.brief.curve},
+        "epsilon_um": job.brief.epsilon_um,
+        "progress": {
+            "segments_total": p.segments_total,
+            "segments_sent": sent,
+            "segments_acked": acked,
+            "segments_done": done,
+            "leg": leg,
+            "position_um": list(position) if position is not None else None,
+            "planning_fraction": view.planning_fraction,
+        },
+        "timings": {
+            "created_at": job.created_at,
+            "updated_at": job.updated_at,
+            "started_at": view.started_at,
+            "finished_at": view.finished_at,
+            "estimated_duration_s": (job.plan_summary or {}).get("duration_s"),
+            "running_s": end - view.started_at if view.started_at is not None else None,
+        },
+        "plan": plan,
+    }
+
+
+def job_document(view: JobView) -> bytes:
+    """JobOut as JSON, with the request spliced in as it was stored: never parsed or rendered again here,
+    since a polyline's request may be megabytes (its waypoints)."""
+    if view.job.request_json is None:
+        raise JobError(f"job {view.job.id} was read without its request")
+    summary = json.dumps(job_summary(view, full_plan=True), ensure_ascii=False, allow_nan=False).encode()
+    return summary[:-1] + b',"request":' + view.job.request_json.encode() + b"}"
 
 
 def robot_out(view: RobotView) -> RobotOut:
@@ -127,7 +143,8 @@ def calibration_out(c: Calibration) -> CalibrationOut:
     )
 
 
-def plan_out(plan: Plan, summary: dict[str, Any], with_legs: bool) -> PlanOut:
+def plan_out(plan: Plan, summary: dict[str, Any]) -> PlanOut:
+    """The plan without its legs (``legs`` null): what ``?legs=false`` answers, and the head of the full answer."""
     s = plan.settings
     return PlanOut(
         status=str(plan.status),
@@ -144,5 +161,11 @@ def plan_out(plan: Plan, summary: dict[str, Any], with_legs: bool) -> PlanOut:
         short_leg_count=summary.get("short_leg_count", 0),
         short_legs=summary.get("short_legs", []),
         warnings=list(plan.warnings),
-        legs=[LegOut(**leg.to_dict()) for leg in plan.iter_legs()] if with_legs else None,
+        legs=None,
     )
+
+
+def plan_document(plan: Plan, summary: dict[str, Any], pacer: Pacer) -> AsyncIterator[bytes]:
+    """PlanOut with its legs, as JSON written a chunk of legs at a time (a plan may have 10⁵ legs and more)."""
+    head = plan_out(plan, summary).model_dump(mode="json", exclude={"legs"})
+    return json_with_array(pacer, head, "legs", plan.switching_points, leg_rows(plan))

@@ -9,10 +9,10 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Iterable, Sequence
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, TextIO
 
 if TYPE_CHECKING:
-    from piezod.client import HealthOut, JobOut, ProgressOut, RobotOut
+    from piezod.client import HealthOut, JobOut, JobSummaryOut, ProgressOut, RobotOut
 
 
 def _point(p: Sequence[float] | None, digits: int = 3) -> str:
@@ -79,8 +79,7 @@ class JobDisplay:
         now = time.monotonic()
         if changed or now - self._drawn_at >= self.interval_s:
             self._drawn_at = now
-            width = _columns(self.stream) - 1
-            self._write("\r" + _clip(progress_line(job), width) + "\x1b[K")
+            self._write("\r" + progress_line(job, _columns(self.stream) - 1) + "\x1b[K")
             self._shown = True
 
     def note(self, text: str) -> None:
@@ -107,28 +106,32 @@ def _columns(stream: TextIO) -> int:
         return 100
 
 
-def progress_line(job: JobOut, width: int = 20) -> str:
-    """'job 7 running [#####...] 1234/4583 26.9%  leg 1234  at (-12.300, 0.400) µm  ETA 4.9 s'."""
+def progress_line(job: JobOut, columns: int = 200) -> str:
+    """'job 7 running [#####...] 1234/4583 26.9%  leg 1234  at (-12.300, 0.400) µm  ETA 4.9 s', fitted to
+    ``columns``: the position goes first, then the leg and the bar; the counts and the ETA (with its unit) stay."""
     p, t, state = job["progress"], job["timings"], job["state"]
     head = f"job {job['id']} {state}"
     if state == "planning":
         fraction = p["planning_fraction"]
-        return head + (f" {100 * fraction:5.1f}% of the curve" if fraction is not None else "")
+        return _clip(head + (f" {100 * fraction:5.1f}% of the curve" if fraction is not None else ""), columns)
     if state == "queued":
-        return f"{head}: {job['reason']}"
+        return _clip(f"{head}: {job['reason']}", columns)
     total, done = p["segments_total"], p["segments_done"]
     if not total:
-        return f"{head}: {job['reason']}"
+        return _clip(f"{head}: {job['reason']}", columns)
     fraction = min(done / total, 1.0)
-    filled = round(width * fraction)
-    line = (
-        f"{head} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {100 * fraction:5.1f}%"
-        f"  leg {p['leg']}  at {_point(p['position_um'])} µm"
-    )
     eta = _eta_s(done, total, t["estimated_duration_s"], t["running_s"])
-    if eta is not None and state == "running":
-        line += f"  ETA {_seconds(eta)}"
-    return line
+    tail = f"  ETA {_seconds(eta)}" if eta is not None and state == "running" else ""
+    counts = f"{done}/{total} {100 * fraction:5.1f}%"
+    where = f"  leg {p['leg']}", f"  at {_point(p['position_um'])} µm"
+    line = ""
+    for bar, shown in ((20, 2), (10, 2), (10, 1), (10, 0), (0, 0)):
+        filled = round(bar * fraction)
+        gauge = f" [{'#' * filled}{'.' * (bar - filled)}]" if bar else ""
+        line = f"{head}{gauge} {counts}{''.join(where[:shown])}{tail}"
+        if len(line) <= columns:
+            return line
+    return _clip(line, columns)
 
 
 def _eta_s(done: int, total: int, estimated_s: float | None, running_s: float | None) -> float | None:
@@ -142,7 +145,7 @@ def _eta_s(done: int, total: int, estimated_s: float | None, running_s: float | 
     return None
 
 
-def format_jobs(jobs: Iterable[JobOut], total: int) -> str:
+def format_jobs(jobs: Iterable[JobSummaryOut], total: int) -> str:
     rows = [
         (
             str(j["id"]),
@@ -170,16 +173,6 @@ def format_jobs(jobs: Iterable[JobOut], total: int) -> str:
     return "\n".join(lines)
 
 
-def describe_curve(curve: dict[str, Any]) -> str:
-    kind = curve.get("kind")
-    if kind == "function":
-        return f"y = {curve['expr']}, x from {curve['x_start']:g} to {curve['x_end']:g}"
-    if kind == "parametric":
-        return f"x = {curve['x']}, y = {curve['y']}, t from {curve['t_start']:g} to {curve['t_end']:g}"
-    points = curve.get("points") or []
-    return f"{len(points)} waypoints, from {_point(points[0])} to {_point(points[-1])}" if points else "waypoints"
-
-
 def format_job(job: JobOut) -> str:
     p, t, r = job["progress"], job["timings"], job["request"]
     name = f" ({job['name']})" if job["name"] else ""
@@ -188,7 +181,7 @@ def format_job(job: JobOut) -> str:
     lines = [
         f"job {job['id']}{name} on {job['robot']}: {job['state']}",
         f"reason:    {job['reason']}",
-        f"curve:     {describe_curve(r.get('curve', {}))} µm",
+        f"curve:     {job['curve']['description']}",
         f"settings:  {', '.join(settings)}",
         f"progress:  {_done_total(p)} segments executed ({p['segments_sent']} sent, {p['segments_acked']} acknowledged)"
         f", leg {p['leg']}, at {_point(p['position_um'])} µm",

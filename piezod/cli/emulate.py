@@ -1,8 +1,14 @@
 """``piezod emulate``: a fake driver board in its own process, on a real or pretend transport.
 
-By default it is a USB-CAN adapter: it creates a pty speaking slcan with the board behind
-it and prints the pty's path, for python-can's ``slcan`` interface. ``--serial-pty`` does the
+By default it is a USB-CAN adapter: it creates a pty speaking slcan with the board behind it
+and prints the pty's path, for python-can's ``slcan`` interface. ``--serial-pty`` does the
 same with the serial framing; ``--link`` puts the board on an existing bus or port.
+
+For trying what a lab meets: ``--pty-link PATH`` names the pty as udev's /dev/serial/by-id
+links do; SIGUSR1 unplugs the pretend adapter (its pty and that name go away, the board behind
+it carries on until its watchdog stops it) and SIGUSR2 plugs it in again (a new pty, the same
+name); ``--garble RATE`` is a bad cable. Every change of the board's state is printed with the
+wall-clock time, so that another program can tell when an ESTOP arrived.
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import signal
+import time
 from pathlib import Path
 
 from firmware_protocol import BoardConfig
@@ -24,6 +31,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     where = parser.add_argument_group("transport (default: a pty speaking slcan, like a CANable)")
     where.add_argument("--link", metavar="SPEC", help="socketcan:vcan0, virtual:bus, slcan:/dev/ttyACM0, serial:URL …")
     where.add_argument("--serial-pty", action="store_true", help="a pty speaking the serial framing")
+    where.add_argument(
+        "--pty-link",
+        type=Path,
+        metavar="PATH",
+        help="also name the pty PATH (a symlink, like /dev/serial/by-id/...); gone while unplugged (SIGUSR1), "
+        "back when plugged in again (SIGUSR2)",
+    )
     where.add_argument("--bitrate", type=int, help="CAN bit rate for --link (e.g. 500000)")
     where.add_argument("--baud", type=int, default=115_200, help="baud rate for --link serial:URL (default 115200)")
     board = parser.add_argument_group("board")
@@ -48,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--record", type=Path, help="record every frame, timestamped, to this file (.log candump, .asc, .blf, .csv)"
     )
     run.add_argument("--drop", type=float, default=0.0, help="drop this fraction of the frames it sends")
+    run.add_argument(
+        "--garble", type=float, default=0.0, metavar="RATE",
+        help="slcan: this fraction of the lines to the host get a byte that is not ASCII (a bad cable)",
+    )  # fmt: skip
     run.add_argument("--quiet", action="store_true", help="no status line each second")
 
 
@@ -90,14 +108,23 @@ def build(args: argparse.Namespace) -> tuple[Emulator, Link, str]:
     elif args.serial_pty:
         from piezod.links.pty import PtySerialLink
 
-        link = PtySerialLink(faults=faults, record=args.record)
+        link = PtySerialLink(faults=faults, record=args.record, alias=args.pty_link)
         description = "serial framing on {path} (pyserial: serial:{path})"
     else:
         from piezod.emulator.slcan_adapter import SlcanAdapterLink
 
-        link = SlcanAdapterLink(node_ids=[args.node], faults=faults, record=args.record)
+        link = SlcanAdapterLink(
+            node_ids=[args.node], faults=faults, record=args.record, alias=args.pty_link, garble=args.garble,
+            garble_seed=args.seed,
+        )  # fmt: skip
         description = "slcan adapter on {path} (python-can: interface='slcan', channel='{path}')"
+    if args.pty_link is not None:
+        description += f", also named {args.pty_link}"
     return Emulator(link, config), link, description
+
+
+def _told(text: str) -> None:
+    print(f"piezod emulator: {text} at {time.time():.6f}", flush=True)
 
 
 async def serve(args: argparse.Namespace) -> int:
@@ -105,6 +132,19 @@ async def serve(args: argparse.Namespace) -> int:
     loop = asyncio.get_running_loop()
     for signum in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(signum, emulator.stop)
+    emulator.on_state_change = lambda old, new, why: _told(f"board {old.name} -> {new.name} ({why})")
+    unplug, plug = getattr(link, "unplug", None), getattr(link, "plug", None)
+    if unplug is not None and plug is not None and args.pty_link is not None:
+
+        def pulled() -> None:
+            unplug()
+            _told("adapter unplugged")
+
+        def returned() -> None:
+            _told(f"adapter plugged in again on {plug()}")
+
+        loop.add_signal_handler(signal.SIGUSR1, pulled)
+        loop.add_signal_handler(signal.SIGUSR2, returned)
     task = loop.create_task(emulator.run())
     started = loop.create_task(emulator.started.wait())
     await asyncio.wait({task, started}, return_when=asyncio.FIRST_COMPLETED)

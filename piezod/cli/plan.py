@@ -54,7 +54,7 @@ def format_plan(plan: Plan, unit: str, *, legs: bool = True) -> str:
     lines = [
         plan.curve,
         f"ε = {s.epsilon:g} {u}, α = {s.alpha_deg:g}°, m = {s.sectors} (γ = {angles}), "
-        f"s = {s.step:g}, start: {s.start}",
+        f"s = {s.step:g} {u}, start: {s.start}",
         f"status: {plan.status}: {plan.reason}",
         f"switching points n = {plan.switching_points}, path length {plan.total_length:.6g} {u}",
     ]

@@ -13,9 +13,10 @@ def command_serve(args: argparse.Namespace) -> int:
     from piezod.daemon.config import find_config, load_config
     from piezod.daemon.serve import serve
 
-    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    level = "DEBUG" if args.debug else args.log_level.upper()
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     config = load_config(find_config(args.config))
-    asyncio.run(serve(config, host=args.host, port=args.port, state_dir=args.state_dir))
+    asyncio.run(serve(config, host=args.host, port=args.port, state_dir=args.state_dir, debug=args.debug))
     return 0
 
 
@@ -34,4 +35,7 @@ def register(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     serve.add_argument("--port", type=int, help="port to listen on (default 8780)")
     serve.add_argument("--state-dir", type=Path, help="where the job database lives (overrides the config)")
     serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    serve.add_argument(
+        "--debug", action="store_true", help="log at debug level, with the whole stack of each stall of the event loop"
+    )
     serve.set_defaults(handler=command_serve)

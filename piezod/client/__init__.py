@@ -5,10 +5,13 @@ the command line's client commands start at once.
 """
 
 from piezod.client.client import (
+    CalibrationOut,
+    CurveBriefOut,
     EstopOut,
     HealthOut,
     JobListOut,
     JobOut,
+    JobSummaryOut,
     LinkStatsOut,
     PiezodClient,
     PlanOut,
@@ -20,6 +23,7 @@ from piezod.client.client import (
 from piezod.client.sse import SseDecoder, SseEvent
 
 __all__ = [
-    "EstopOut", "HealthOut", "JobListOut", "JobOut", "LinkStatsOut", "PiezodClient", "PlanOut", "ProgressOut",
-    "RobotListOut", "RobotOut", "SseDecoder", "SseEvent", "TimingsOut",
+    "CalibrationOut", "CurveBriefOut", "EstopOut", "HealthOut", "JobListOut", "JobOut", "JobSummaryOut",
+    "LinkStatsOut", "PiezodClient", "PlanOut", "ProgressOut", "RobotListOut", "RobotOut", "SseDecoder", "SseEvent",
+    "TimingsOut",
 ]  # fmt: skip

@@ -10,7 +10,8 @@ from __future__ import annotations
 import contextlib
 import json
 import re
-from collections.abc import Iterable, Iterator, Mapping
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from typing import Any, TypedDict, cast
 from urllib.parse import quote
 
@@ -18,8 +19,10 @@ import httpx
 
 from piezod.client.sse import SseDecoder, SseEvent
 from piezod.errors import ClientError
+from piezod.jobs.states import FINISHED
 
 API_KEY_HEADER = "X-API-Key"
+_FINISHED = frozenset(str(state) for state in FINISHED)
 
 
 # --- the API's documents (GET /openapi.json has them in full) -------------------------------------------
@@ -44,20 +47,30 @@ class TimingsOut(TypedDict):
     running_s: float | None
 
 
-class JobOut(TypedDict):
+class CurveBriefOut(TypedDict):
+    kind: str
+    description: str
+
+
+class JobSummaryOut(TypedDict):
     id: int
     robot: str
     state: str
     reason: str
     name: str | None
-    request: dict[str, Any]
+    curve: CurveBriefOut
+    epsilon_um: float
     progress: ProgressOut
     timings: TimingsOut
     plan: dict[str, Any] | None
 
 
+class JobOut(JobSummaryOut):
+    request: dict[str, Any]
+
+
 class JobListOut(TypedDict):
-    jobs: list[JobOut]
+    jobs: list[JobSummaryOut]
     total: int
     limit: int
     offset: int
@@ -253,6 +266,38 @@ class PiezodClient:
 
     def hold_queue(self, robot: str) -> RobotOut:
         return cast(RobotOut, self._json("POST", f"/v1/robots/{quote(robot, safe='')}/queue/hold"))
+
+    def wait(
+        self,
+        job_id: int,
+        *,
+        timeout_s: float | None = None,
+        poll_s: float = 0.5,
+        on_update: Callable[[JobOut], None] | None = None,
+    ) -> JobOut:
+        """Block until the job has finished (completed, cancelled, estopped, failed or interrupted); its last state.
+
+        Polls GET /v1/jobs/{id} every ``poll_s`` (``on_update`` sees each state it finds). For a live
+        display use ``events()`` instead, as ``piezod submit`` does.
+
+        Raises:
+            TimeoutError: it had not finished after ``timeout_s``.
+            ClientError: the daemon refused (404: no such job) or could not be reached.
+        """
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            job = self.job(job_id)
+            if on_update is not None:
+                on_update(job)
+            if job["state"] in _FINISHED:
+                return job
+            if deadline is not None and time.monotonic() + poll_s > deadline:
+                raise TimeoutError(f"job {job_id} is still {job['state']} after {timeout_s:g} s")
+            time.sleep(poll_s)
+
+    def trace_csv(self, job_id: int) -> str:
+        """The path the job's robot followed so far, ``x_um,y_um`` per line (estimated: dead reckoning)."""
+        return self._request("GET", f"/v1/jobs/{int(job_id)}/trace.csv").text
 
     @contextlib.contextmanager
     def events(self, *, read_timeout_s: float = 30.0) -> Iterator[Iterator[SseEvent]]:

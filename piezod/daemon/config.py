@@ -134,6 +134,15 @@ class DaemonSettings(_Strict):
     planner_processes: int | None = Field(
         default=None, ge=1, le=64, description="plans computed at once, each in a process (default: one per CPU)"
     )
+    request_timeout_s: float = Field(
+        default=10.0, gt=0, le=3600, description="the longest a submission's checks or a dry run may compute"
+    )
+    max_concurrent_checks: int = Field(
+        default=16, ge=1, le=256, description="submissions checked and dry runs planned at once, at most"
+    )
+    max_checks_per_client: int = Field(
+        default=8, ge=1, le=256, description="of those, at most this many from one client address"
+    )
 
 
 class PiezodConfig(_Strict):

@@ -58,7 +58,17 @@ class Daemon:
             slots[robot.name] = RobotSlot(robot, emulated=emulator is not None, before_job=before_job)
         settings = self.config.daemon
         planners = ChildPool(settings.planner_processes or os.cpu_count() or 1, preload=PLANNER_MODULES)
-        self.manager = JobManager(self.store, slots, max_plan_legs=settings.max_plan_legs, planners=planners)
+        checkers = ChildPool(settings.max_concurrent_checks, preload=PLANNER_MODULES)
+        self.manager = JobManager(
+            self.store,
+            slots,
+            max_plan_legs=settings.max_plan_legs,
+            planners=planners,
+            checkers=checkers,
+            request_timeout_s=settings.request_timeout_s,
+            max_concurrent_checks=settings.max_concurrent_checks,
+            max_checks_per_client=settings.max_checks_per_client,
+        )
 
     def _port(self, robot: RobotConfig) -> Port:
         spec = robot.link_spec

@@ -32,6 +32,7 @@ from piezod.daemon.daemon import Daemon
 from piezod.daemon.stalls import StallReporter
 from piezod.daemon.systemd import SystemdNotifier, watchdog_interval_s
 from piezod.errors import ConfigError
+from piezod.threads import start_executor_threads, start_spare_threads
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +40,8 @@ log = logging.getLogger(__name__)
 SHUTDOWN_S = 1.2
 #: how long open HTTP requests may take to finish once a stop is asked
 GRACEFUL_HTTP_S = 0.3
+#: threads of asyncio.to_thread (store reads, the store's syncs), all started before serving
+EXECUTOR_THREADS = 8
 
 
 def is_loopback(host: str) -> bool:
@@ -57,6 +60,7 @@ async def serve(
     port: int | None = None,
     state_dir: Path | None = None,
     api_key: str | None = None,
+    debug: bool = False,
 ) -> None:
     """Run until SIGTERM/SIGINT, which are honoured in every state within ``SHUTDOWN_S`` (plus uvicorn's grace).
 
@@ -80,17 +84,23 @@ async def serve(
 
     def stop() -> None:  # from the first moment: a stop while the daemon starts is a stop too
         stop_requested.set()
+        daemon.manager.stopping.set()  # checks and dry runs in flight answer 503 now
         daemon.manager.bus.close()  # event streams end, so uvicorn need not wait for them
+        _CutOff.stopping = True
         if server is not None:
             server.request_exit()
 
     for signum in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(signum, stop)
+    logging.getLogger("uvicorn.error").addFilter(_CutOff())
     try:
+        start_executor_threads(loop, EXECUTOR_THREADS)
+        start_spare_threads(config.daemon.max_concurrent_checks + (config.daemon.planner_processes or 2) + 8)
         if not await _unless_stopped(daemon.start(), stop_requested):
             log.info("piezod: stopped while starting")
             return
         app = create_app(daemon, api_key=api_key, max_body_bytes=config.daemon.max_body_bytes)
+        await _warm_up(app)
         server = _Server(
             uvicorn.Config(
                 app,
@@ -123,7 +133,8 @@ async def serve(
         if notifier is not None:
             notifier.ready(f"serving on {host}:{bound}; robots: {robots}")
         pinger = asyncio.ensure_future(_watchdog(notifier))
-        stalls = StallReporter(config.daemon.stall_warning_ms / 1e3) if config.daemon.stall_warning_ms else None
+        threshold_s = config.daemon.stall_warning_ms / 1e3
+        stalls = StallReporter(threshold_s, with_stack=debug) if threshold_s else None
         if stalls is not None:
             stalls.start()
         try:
@@ -156,6 +167,28 @@ async def _unless_stopped(starting: Coroutine[Any, Any, None], stop_requested: a
     with contextlib.suppress(asyncio.CancelledError, Exception):
         await task
     return False
+
+
+async def _warm_up(app: Any) -> None:
+    """Answer a few requests in-process before serving: what the first ones import lazily (anyio's backend,
+    the OpenAPI schema, built once) then happens now and not at a moment of load, when a 290 ms stall of the
+    loop was seen to starve a running job's heartbeats."""
+    import httpx
+
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://piezod") as client:
+        for path in ("/healthz", "/v1/robots", "/v1/jobs?limit=1", "/metrics", "/openapi.json", "/docs"):
+            await client.get(path)
+
+
+class _CutOff(logging.Filter):
+    """Once a stop is asked, a request that uvicorn cancels (its graceful wait is over) is not an error:
+    uvicorn's one line says how many it cut off; their tracebacks would only bury it."""
+
+    stopping = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        cancelled = record.exc_info is not None and isinstance(record.exc_info[1], asyncio.CancelledError)
+        return not (self.stopping and cancelled)
 
 
 class _Server(uvicorn.Server):

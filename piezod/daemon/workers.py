@@ -27,15 +27,20 @@ T = TypeVar("T")
 
 ProgressSink = Callable[[float], None]
 
+#: children yield the CPU to the daemon's event loop (streaming, HTTP, ESTOP): eight planners at the daemon's own
+#: priority, for the first 100 ms of a burst of dry runs, delayed an ESTOP by 60 ms on two cores
+CHILD_NICENESS = 10
+
 _preloaded: set[str] = set()  # one forkserver for every pool: it imports what any pool asked for
 
 
 class ChildPool:
     """Runs functions in child processes, at most ``processes`` at a time; awaitable and cancellable."""
 
-    def __init__(self, processes: int, preload: Sequence[str] = ()) -> None:
+    def __init__(self, processes: int, preload: Sequence[str] = (), *, nice: int = CHILD_NICENESS) -> None:
         if processes < 1:
             raise ValueError("a pool needs at least one process")
+        self.nice = nice  # the children's CPU priority from their first instant: below the daemon's
         self._context = multiprocessing.get_context("forkserver")
         _preloaded.update(preload)  # modules asked for after the server started are imported by each child
         self._context.set_forkserver_preload(sorted(_preloaded))
@@ -70,8 +75,9 @@ class ChildPool:
         async with self._limit:
             receiver, sender = self._context.Pipe(duplex=False)
             child = self._context.Process(
-                target=_child_main, args=(sender, function, args, kwargs, on_progress is not None), daemon=True
-            )
+                target=_child_main, args=(sender, function, args, kwargs, on_progress is not None, self.nice),
+                daemon=True,
+            )  # fmt: skip
             # the forkserver may be starting (a second of imports): in a thread that cannot hold the exit
             starting = asyncio.ensure_future(in_daemon_thread(child.start))
             receiving: asyncio.Future[Any] | None = None
@@ -129,10 +135,17 @@ def _lowest_priority(pid: int) -> None:
 
 
 def _child_main(
-    sender: Connection, function: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any], progress: bool
+    sender: Connection,
+    function: Callable[..., Any],
+    args: tuple[Any, ...],
+    kwargs: dict[str, Any],
+    progress: bool,
+    nice: int,
 ) -> None:
     # Ctrl-C in a terminal reaches the whole process group: the parent decides, and kills this child.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(OSError):
+        os.nice(nice)
 
     def report(fraction: float) -> None:
         sender.send(("progress", fraction))

@@ -14,14 +14,17 @@ import csv
 import math
 import random
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
 from firmware_protocol import BoardConfig, BoardSession, BoardState, FaultCode, Segment
+from firmware_protocol.session import Event as BoardEvent
+from firmware_protocol.session import StateChanged
 from piezod.emulator.motion import MotionConfig, MotionModel
 from piezod.errors import InputError, LinkError, LinkLostError
-from piezod.links.base import Link
+from piezod.links.base import Link, Received
 
 
 @dataclass(frozen=True)
@@ -95,6 +98,8 @@ class Emulator:
         self._log_file: IO[str] | None = None
         self._log_writer: csv.DictWriter[str] | None = None
         self.started = asyncio.Event()
+        #: told of every change of the board's state (old, new, why): an ESTOP arriving, a watchdog fault, ...
+        self.on_state_change: Callable[[BoardState, BoardState, str], None] | None = None
 
     # --- what the robot does ------------------------------------------------------------------------
 
@@ -245,25 +250,38 @@ class Emulator:
                 continue
 
     async def _serve(self, loop: asyncio.AbstractEventLoop) -> None:
-        node = self.config.node_id
         while not self._stopping.is_set():
+            # What arrived first, as a board takes frames in its interrupts: a host's frame that waited
+            # while this process got no CPU must feed the watchdog before the watchdog is looked at.
+            self._take(self.link.receive_nowait())
             now = loop.time()
             self._advance(now)
             self.board.set_position(*self._position_at(now))
-            self.board.tick(now)
+            self._tell(self.board.tick(now))
             for message in self.board.outgoing():
-                await self.link.send(message, node)
+                await self.link.send(message, self.config.node_id)
             wake = min(self.board.next_deadline(), now + 0.05)
             if self._running is not None and not self._running.paused:
                 run = self._running
                 wake = min(
                     wake, run.resumed_at + (run.segment.duration_us - run.done_us) / 1e6 / self.config.execution_speed
                 )
-            received = await self.link.receive(max(0.0, wake - loop.time()))
-            while received is not None:
-                if received.node_id == node or received.node_id == 31:
-                    self.board.receive(received.message, loop.time())
-                received = self.link.receive_nowait()
+            self._take(await self.link.receive(max(0.0, wake - loop.time())))
+
+    def _take(self, received: Received | None) -> None:
+        """Hand the board this message and every other that has arrived, each at the time it arrived."""
+        node = self.config.node_id
+        while received is not None:
+            if received.node_id == node or received.node_id == 31:
+                self._tell(self.board.receive(received.message, received.at))
+            received = self.link.receive_nowait()
+
+    def _tell(self, events: list[BoardEvent]) -> None:
+        if self.on_state_change is None:
+            return
+        for event in events:
+            if isinstance(event, StateChanged):
+                self.on_state_change(event.old, event.new, event.reason)
 
     def _open_log(self) -> None:
         path = self.config.log_path

@@ -23,17 +23,19 @@ import os
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from firmware_protocol import BoardState, seq_diff
 from piezod.daemon.events import EventBus
+from piezod.daemon.pacing import Pacer
 from piezod.daemon.workers import ChildPool
 from piezod.errors import (
     BoardError,
     BoardUnavailableError,
+    BusyError,
     InputError,
     JobNotFoundError,
     JobStateError,
@@ -41,25 +43,36 @@ from piezod.errors import (
     ParameterError,
     PiezodError,
     StoreError,
+    TooMuchWorkError,
+    WorkTimeoutError,
 )
 from piezod.jobs.journal import Journal
 from piezod.jobs.model import Job, JobEvent, JobRequest, Progress
-from piezod.jobs.prepare import check_curve, plan_job
+from piezod.jobs.prepare import check_request, plan_job
 from piezod.jobs.records import JobRecords
 from piezod.jobs.states import JobState
-from piezod.jobs.store import JobStore, recovery
+from piezod.jobs.store import JobStore, job_of, recovery
 from piezod.jobs.views import JobView, QueueState, RobotView
 from piezod.planning.plan import Plan, PlanStatus
 from piezod.segments import Calibration, plan_segments
 from piezod.streaming import Outcome, Robot, StreamResult
 from piezod.streaming import Progress as StreamProgress
 from piezod.streaming.readiness import can_take_job, is_watchdog_fault
+from piezod.threads import in_daemon_thread
 
 log = logging.getLogger(__name__)
 
 PLANNER_MODULES = ["piezod.jobs.prepare"]  # what the planners' forkserver imports once
 #: how long an API call waits for its effect to be stored before it says that it could not be (503)
 STORED_WITHIN_S = 1.0
+#: a request's check or dry run that computes longer than this gives way to every other (lowest CPU priority)
+NICE_AFTER_S = 0.1
+#: the client of calls made inside the daemon (tests, the daemon's own)
+LOCAL = "local"
+#: rows of a listing made into jobs in one step of the loop (about 3 ms)
+ROWS_AT_ONCE = 100
+
+T = TypeVar("T")
 
 Clock = Callable[[], float]
 
@@ -112,11 +125,23 @@ class JobManager:
         bus: EventBus | None = None,
         max_plan_legs: int = 200_000,
         planners: ChildPool | None = None,
+        checkers: ChildPool | None = None,
+        request_timeout_s: float = 10.0,
+        max_concurrent_checks: int = 16,
+        max_checks_per_client: int = 8,
     ) -> None:
         self.store = store
         self.journal = Journal(store)
         self.records = JobRecords(store, self.journal)
         self.planners = planners or ChildPool(os.cpu_count() or 1, preload=PLANNER_MODULES)
+        # the checks and dry runs of requests: as many at once as admitted (see _compute), each bounded in time
+        self.checkers = checkers or ChildPool(max_concurrent_checks, preload=PLANNER_MODULES)
+        self.request_timeout_s = request_timeout_s
+        self.max_concurrent_checks = max_concurrent_checks
+        self.max_checks_per_client = max_checks_per_client
+        self._computing: dict[str, int] = {}  # requests being checked or planned, by client
+        self.pacer = Pacer()  # heavy work on the loop, one step at a time (listings here, large answers in the API)
+        self.stopping = asyncio.Event()  # set as soon as the daemon is asked to stop: requests end at once
         self.slots = slots
         self.clock = clock
         self.bus = bus or EventBus()
@@ -223,36 +248,46 @@ class JobManager:
             calibration = dataclasses.replace(calibration, **overrides)
         return calibration
 
-    def submit(self, request: JobRequest) -> Job:
+    async def submit(self, request: JobRequest, *, client: str = LOCAL) -> Job:
         """Accept a job (``accept``) and queue it (``announce``)."""
-        job = self.accept(request)
+        job = await self.accept(request, client=client)
         self.announce(job)
         return job
 
-    def accept(self, request: JobRequest) -> Job:
-        """Check a job and store it durably; thread-safe, so the API runs it off the event loop.
+    async def accept(self, request: JobRequest, *, client: str = LOCAL) -> Job:
+        """Check a job and store it durably; nothing of it runs on the event loop for long.
 
         Everything that can be known before planning is checked: the robot (an unknown one first),
-        α, m and the excitation against it, and the curve sampled over its whole range.
+        α, m and the excitation against it and its board, and the curve sampled over its whole
+        range, in a worker process within ``request_timeout_s``.
 
         Raises:
             JobNotFoundError: no robot of that name.
-            InputError: see ``calibration_for`` and ``check_curve``.
+            InputError: see ``calibration_for``, ``check_board_limits`` and ``check_curve``;
+                TooMuchWorkError: the checks took longer than ``request_timeout_s``.
+            BusyError: too many checks in flight (from this client, or in all).
             StoreError: the database could not store it (then it was not accepted).
         """
-        self.calibration_for(request)
-        check_curve(request, self.max_plan_legs)
-        return self.records.add(request, self.clock())
+        calibration = self.calibration_for(request)
+        self.check_board_limits(request, calibration)
+        await self._compute("checking the curve", client, check_request, request, self.max_plan_legs)
+        return await in_daemon_thread(lambda: self.records.add(request, self.clock()))
 
     def announce(self, job: Job) -> None:
         """Tell watchers about an accepted job and wake its robot's queue (in the event loop's thread)."""
         self.bus.publish("job", job=job.id, robot=job.robot, state=str(job.state), reason=job.reason)
         self._slot(job.robot).wakeup.set()
 
-    async def dry_run(self, request: JobRequest) -> tuple[Plan, dict[str, Any]]:
-        """Plan without moving anything (in a worker process); raises InputError for a plan over the limit."""
+    async def dry_run(self, request: JobRequest, *, client: str = LOCAL) -> tuple[Plan, dict[str, Any]]:
+        """Plan without moving anything (in a worker process, within ``request_timeout_s``).
+
+        Raises InputError for a plan over the limit, and what ``accept`` raises.
+        """
         calibration = self.calibration_for(request)
-        plan, summary = await self.planners.run(plan_job, request, calibration, self.max_plan_legs, check=True)
+        self.check_board_limits(request, calibration)
+        plan, summary = await self._compute(
+            "planning", client, plan_job, request, calibration, self.max_plan_legs, check=True
+        )
         if plan.switching_points > self.max_plan_legs:
             raise ParameterError(
                 f"the plan needs more than {self.max_plan_legs} legs (max_plan_legs): "
@@ -260,6 +295,74 @@ class JobManager:
                 field="epsilon_um",
             )
         return plan, summary
+
+    def check_board_limits(self, request: JobRequest, calibration: Calibration) -> None:
+        """What the request asks of the excitation must be what its robot's board accepts (as it last said).
+
+        Raises:
+            ParameterError: naming the field and the board's range. A board not heard from yet is
+                checked when its job starts instead.
+        """
+        limits = self._slot(request.robot).robot.known_limits
+        if limits is None:
+            return
+        if request.amplitude_v is not None and calibration.amplitude_v > limits.max_amplitude_v:
+            raise ParameterError(
+                f"amplitude_v: {calibration.amplitude_v:g} V is more than robot {request.robot}'s board accepts "
+                f"(at most {limits.max_amplitude_v:g} V)",
+                field="amplitude_v",
+            )
+        if request.frequency_hz is not None and not (
+            limits.min_frequency_hz <= calibration.frequency_hz <= limits.max_frequency_hz
+        ):
+            raise ParameterError(
+                f"frequency_hz: {calibration.frequency_hz} Hz is outside what robot {request.robot}'s board accepts "
+                f"({limits.min_frequency_hz}-{limits.max_frequency_hz} Hz)",
+                field="frequency_hz",
+            )
+
+    async def _compute(self, what: str, client: str, function: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """Work a request asks for, in a worker process: bounded in time, in number, and per client.
+
+        A child that works longer than ``NICE_AFTER_S`` is lowered to the lowest CPU priority, so
+        that requests which ask too much give way to those that do not (and to the robots).
+        """
+        if self._computing.get(client, 0) >= self.max_checks_per_client:
+            raise BusyError(
+                f"{self.max_checks_per_client} requests of {client} are being checked or planned already: "
+                "try again when one of them is answered",
+                per_client=True,
+            )
+        if sum(self._computing.values()) >= self.max_concurrent_checks:
+            raise BusyError(f"{self.max_concurrent_checks} requests are being checked or planned already: try again")
+        if self.stopping.is_set():
+            raise BusyError("piezod is stopping: try again once it is back")
+        self._computing[client] = self._computing.get(client, 0) + 1
+        computing = asyncio.ensure_future(
+            self.checkers.run(function, *args, time_limit_s=self.request_timeout_s, nice_after_s=NICE_AFTER_S, **kwargs)
+        )
+        stopping = asyncio.ensure_future(self.stopping.wait())
+        try:
+            await asyncio.wait({computing, stopping}, return_when=asyncio.FIRST_COMPLETED)
+            if not computing.done():  # the daemon stops: answer now (its child is killed), not when cut off
+                computing.cancel()
+                with contextlib.suppress(asyncio.CancelledError, PiezodError):
+                    await computing
+                raise BusyError("piezod is stopping: try again once it is back")
+            return computing.result()
+        except WorkTimeoutError as err:
+            raise TooMuchWorkError(
+                f"{what} took longer than {err.limit_s:g} s (request_timeout_s): the curve asks for more than one "
+                "request may compute; use a simpler expression, a shorter range or a larger ε",
+                field="curve",
+            ) from None
+        finally:
+            stopping.cancel()
+            if not computing.done():  # the request itself was cancelled
+                computing.cancel()
+            self._computing[client] -= 1
+            if not self._computing[client]:
+                del self._computing[client]
 
     def get(self, job_id: int) -> Job:
         """The job as it is now (JobNotFoundError if there is none)."""
@@ -282,10 +385,46 @@ class JobManager:
         offset: int = 0,
     ) -> tuple[list[JobView], int]:
         """A page of jobs, newest first, and how many match in all."""
-        jobs = self.history(robot=robot, states=states, since=since, until=until, limit=limit, offset=offset)
-        total = self.store.count_jobs(robot=robot, states=states, since=since, until=until)
+        if robot is not None:
+            self._slot(robot)
+        wanted = list(states) if states is not None else None
+        stored = self.store.list_jobs(robot=robot, states=wanted, since=since, until=until, limit=limit, offset=offset)
+        total = self.store.count_jobs(robot=robot, states=wanted, since=since, until=until)
+        jobs, off = self.records.listing(stored, _matching(robot, wanted, since, until), limit)
         timings = self.store.timings([job.id for job in jobs])
-        return [self._view(job, *timings.get(job.id, (None, None))) for job in jobs], total
+        return [self._view(job, *timings.get(job.id, (None, None))) for job in jobs], max(total + off, 0)
+
+    async def page(
+        self,
+        *,
+        robot: str | None = None,
+        states: Iterable[JobState] | None = None,
+        since: float | None = None,
+        until: float | None = None,
+        limit: int = 100,
+        offset: int = 0,
+    ) -> tuple[list[JobView], int]:
+        """``views`` for the API: the query in a thread (SQLite lets go of the GIL), the rows made into jobs here,
+        a hundred at a time (30 ms for a thousand, in a thread, held the GIL from the loop and delayed an ESTOP)."""
+        if robot is not None:
+            self._slot(robot)
+        filters: dict[str, Any] = {"robot": robot, "states": list(states) if states is not None else None,
+                                   "since": since, "until": until}  # fmt: skip
+
+        def read() -> tuple[list[Any], int]:
+            return self.store.list_rows(**filters, limit=limit, offset=offset), self.store.count_jobs(**filters)
+
+        rows, total = await asyncio.to_thread(read)
+        stored: list[Job] = []
+        for start in range(0, len(rows), ROWS_AT_ONCE):
+
+            def make(part: list[Any] = rows[start : start + ROWS_AT_ONCE]) -> list[Job]:
+                return [job_of(row) for row in part]
+
+            stored.extend(await self.pacer.step(make))
+        timings = await asyncio.to_thread(self.store.timings, [job.id for job in stored])
+        jobs, off = self.records.listing(stored, _matching(robot, filters["states"], since, until), limit)
+        return [self._view(job, *timings.get(job.id, (None, None))) for job in jobs], max(total + off, 0)
 
     def _view(self, job: Job, started_at: float | None, finished_at: float | None) -> JobView:
         if finished_at is None and job.state.is_finished:
@@ -337,10 +476,8 @@ class JobManager:
         limit: int = 100,
         offset: int = 0,
     ) -> list[Job]:
-        if robot is not None:
-            self._slot(robot)
-        jobs = self.store.list_jobs(robot=robot, states=states, since=since, until=until, limit=limit, offset=offset)
-        return self.records.overlay(jobs)
+        return [view.job for view in self.views(robot=robot, states=states, since=since, until=until, limit=limit,
+                                                offset=offset)[0]]  # fmt: skip
 
     async def cancel(self, job_id: int, reason: str = "cancelled by the user") -> Job:
         job = self.records.get(job_id)
@@ -378,7 +515,6 @@ class JobManager:
 
     def estop(self, robot: str | None = None, reason: str = "ESTOP by the user") -> list[str]:
         """Emergency stop of one robot or of all, at once; returns the robots stopped. Their queues are held."""
-        self.estops += 1
         names = [robot] if robot is not None else list(self.slots)
         if robot is not None:
             self._slot(robot).robot.estop(reason)
@@ -386,6 +522,7 @@ class JobManager:
             ports = {id(slot.robot.port): slot.robot.port for slot in self.slots.values()}
             for port in ports.values():  # a broadcast frame per link, and every board's own ESTOP
                 port.estop_all(reason)
+        self.estops += 1
         for name in names:  # after the frames are out: nothing here may delay them
             self._hold(self.slots[name], reason)
         return names
@@ -451,7 +588,7 @@ class JobManager:
                     async with asyncio.timeout(0.2):
                         await slot.wakeup.wait()
                 continue
-            job = queued[0]
+            job = self.records.get(queued[0].id)  # with its request: a listing leaves that out
             slot.current = job.id
             try:
                 await self._run(job, slot)
@@ -676,6 +813,22 @@ class _ProgressRecorder:
 
     def final(self, result: StreamResult) -> None:
         self.manager.records.progress(self.job_id, self.progress_of(result), self.manager.clock())
+
+
+def _matching(
+    robot: str | None, states: list[JobState] | None, since: float | None, until: float | None
+) -> Callable[[Job], bool]:
+    """The filter of a listing, as a predicate on a job (for the changes not stored yet)."""
+
+    def matches(job: Job) -> bool:
+        return (
+            (robot is None or job.robot == robot)
+            and (states is None or job.state in states)
+            and (since is None or job.created_at >= since)
+            and (until is None or job.created_at < until)
+        )
+
+    return matches
 
 
 def _same_angle(a_deg: float, b_deg: float) -> bool:

@@ -7,12 +7,16 @@ The request is validated here (pydantic) so that a bad one is refused before it 
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from firmware_protocol import MAX_AMPLITUDE_V, MAX_FREQUENCY_HZ
+from piezod.errors import JobError
 from piezod.jobs.states import JobState
 from piezod.planning.curves import Curve, FunctionCurve, ParametricCurve, PolylineCurve
 from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
@@ -44,6 +48,9 @@ class FunctionCurveSpec(_Body):
     def build(self) -> Curve:
         return FunctionCurve(self.expr, self.x_start, self.x_end)
 
+    def describe(self) -> str:
+        return f"y = {self.expr}, x from {self.x_start:g} to {self.x_end:g} µm"
+
 
 class ParametricCurveSpec(_Body):
     """x(t), y(t) from t_start to t_end, in µm."""
@@ -57,6 +64,9 @@ class ParametricCurveSpec(_Body):
     def build(self) -> Curve:
         return ParametricCurve(self.x, self.y, self.t_start, self.t_end)
 
+    def describe(self) -> str:
+        return f"x = {self.x}, y = {self.y} (µm), t from {self.t_start:g} to {self.t_end:g}"
+
 
 class PolylineCurveSpec(_Body):
     """Waypoints in µm, joined by a C² spline."""
@@ -66,6 +76,10 @@ class PolylineCurveSpec(_Body):
 
     def build(self) -> Curve:
         return PolylineCurve([list(p) for p in self.points])
+
+    def describe(self) -> str:
+        (x0, y0), (x1, y1) = self.points[0], self.points[-1]
+        return f"{len(self.points)} waypoints from ({x0:g}, {y0:g}) to ({x1:g}, {y1:g}) µm"
 
 
 CurveSpec = Annotated[
@@ -99,6 +113,10 @@ class JobRequest(_Body):
 
     def start_spec(self) -> str | tuple[float, float]:
         return self.start if isinstance(self.start, str) else (self.start[0], self.start[1])
+
+    def brief(self) -> RequestBrief:
+        kind = "polyline" if self.curve.kind == "points" else self.curve.kind
+        return RequestBrief(self.name, kind, self.curve.describe(), self.epsilon_um)
 
 
 # --- the record --------------------------------------------------------------------------------------
@@ -135,26 +153,38 @@ class Progress:
 
 
 @dataclass(frozen=True)
+class RequestBrief:
+    """What a listing shows of a request: small, whatever the curve (a polyline may hold 10⁵ waypoints)."""
+
+    name: str | None
+    curve_kind: str  # function, parametric or polyline
+    curve: str  # one line with its units: "y = sin(x), x from -3.14 to 3.14 µm"
+    epsilon_um: float
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self))
+
+    @classmethod
+    def from_json(cls, text: str) -> RequestBrief:
+        return cls(**json.loads(text))
+
+
+@dataclass(frozen=True)
 class Job:
     id: int
     robot: str
     state: JobState
-    request: JobRequest
+    brief: RequestBrief
     created_at: float
     updated_at: float
     reason: str = ""  # why it is in its state (the last transition's reason)
     progress: Progress = field(default_factory=Progress)
     plan_summary: dict[str, Any] | None = None  # status, switching points, length, duration, end point
+    request_json: str | None = None  # the request as stored; None where a listing left it out
 
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "robot": self.robot,
-            "state": str(self.state),
-            "reason": self.reason,
-            "created_at": self.created_at,
-            "updated_at": self.updated_at,
-            "request": self.request.model_dump(mode="json"),
-            "progress": self.progress.as_dict(),
-            "plan": self.plan_summary,
-        }
+    @cached_property
+    def request(self) -> JobRequest:
+        """The request, parsed when first asked for (a listing never asks)."""
+        if self.request_json is None:
+            raise JobError(f"job {self.id} was read without its request")
+        return JobRequest.model_validate_json(self.request_json)

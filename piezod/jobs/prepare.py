@@ -59,6 +59,11 @@ def check_curve(request: JobRequest, max_plan_legs: int) -> Curve:
     return curve
 
 
+def check_request(request: JobRequest, max_plan_legs: int) -> None:
+    """``check_curve`` for a worker process: the curve itself does not pickle, so nothing is returned."""
+    check_curve(request, max_plan_legs)
+
+
 def plan_job(
     request: JobRequest,
     calibration: Calibration,

@@ -11,6 +11,7 @@ find), so while the disk fails a filtered listing can miss a job whose state cha
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -45,6 +46,16 @@ class JobRecords:
 
     def overlay(self, jobs: list[Job]) -> list[Job]:
         return [self._changed.get(job.id, job) for job in jobs]
+
+    def listing(self, stored: list[Job], matches: Callable[[Job], bool], limit: int) -> tuple[list[Job], int]:
+        """A page the store listed, made true to memory: jobs whose new state no longer matches the filter
+        leave it, jobs whose new state now matches join it (newest first). Returns the page and by how much
+        the store's count of matching jobs is off."""
+        listed = {job.id for job in stored}
+        page = [job for job in self.overlay(stored) if matches(job)]
+        joining = [job for job in self._changed.values() if job.id not in listed and matches(job)]
+        page = sorted([*page, *joining], key=lambda job: (job.created_at, job.id), reverse=True)
+        return page[:limit], len(joining) - (len(stored) - (len(page) - len(joining)))
 
     def queued(self, robot: str, limit: int = 20) -> list[Job]:
         """The robot's queued jobs, oldest first, as they are now."""

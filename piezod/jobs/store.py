@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from piezod.errors import JobNotFoundError, PlanningError, StoreError
-from piezod.jobs.model import Job, JobEvent, JobRequest, Progress
+from piezod.jobs.model import Job, JobEvent, JobRequest, Progress, RequestBrief
 from piezod.jobs.states import FINISHED, JobState, check_transition
 from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule
 
@@ -54,7 +54,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     position_y_um REAL,
     plan_summary TEXT,
     board_boot_id INTEGER,  -- the board's boot and sequence number of the last segment it executed,
-    board_done_seq INTEGER  -- so that its own count can correct ours after a restart (schema 2)
+    board_done_seq INTEGER, -- so that its own count can correct ours after a restart (schema 2)
+    brief TEXT              -- what listings show of the request, so that they never read it (schema 2)
 );
 CREATE INDEX IF NOT EXISTS jobs_robot_state ON jobs (robot, state);
 CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state);
@@ -94,7 +95,12 @@ CREATE TABLE IF NOT EXISTS robots (  -- schema 2: a robot's queue held after an 
 );
 """
 #: columns added to tables that an older schema created already
-_ADDED_COLUMNS = {"jobs": {"board_boot_id": "INTEGER", "board_done_seq": "INTEGER"}}
+_ADDED_COLUMNS = {"jobs": {"board_boot_id": "INTEGER", "board_done_seq": "INTEGER", "brief": "TEXT"}}
+#: a job's columns but its request, for listings (a request may be megabytes)
+_LISTED = (
+    "id, robot, state, reason, created_at, updated_at, segments_total, segments_sent, segments_done, legs_done, "
+    "position_x_um, position_y_um, plan_summary, board_boot_id, board_done_seq, brief"
+)
 
 _TRACE_DTYPE = np.dtype("<f8")
 _RECOVER_INTERRUPT = (JobState.RUNNING, JobState.PAUSED)
@@ -107,9 +113,13 @@ class JobStore:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._writer: sqlite3.Connection | None = None
-        self._reader: sqlite3.Connection | None = None
         self._write_lock = threading.Lock()
-        self._read_lock = threading.Lock()
+        # A reading connection per thread: a long read in a worker thread (a page of a thousand jobs) must
+        # never make the event loop's quick one wait for a shared connection's lock. WAL reads in parallel.
+        self._readers = threading.local()
+        self._all_readers: list[sqlite3.Connection] = []
+        self._readers_lock = threading.Lock()
+        self._generation = 0  # a reopened store gives every thread a new reader
         # group commit: commits counted under _write_lock; the fsyncs that made them durable, under _sync_done
         self._committed = 0
         self._synced = 0
@@ -120,7 +130,7 @@ class JobStore:
 
     def open(self) -> None:
         """Opens the database, creating its directory and schema; refuses one written by a newer piezod."""
-        with self._write_lock, self._read_lock:
+        with self._write_lock:
             if self._writer is not None:
                 return
             try:
@@ -130,18 +140,11 @@ class JobStore:
             writer = self._connect()
             try:
                 self._prepare(writer)
-                reader = self._connect()
             except BaseException:
                 writer.close()
                 raise
-            try:
-                reader.row_factory = sqlite3.Row
-                reader.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
-            except sqlite3.Error as err:
-                reader.close()
-                writer.close()
-                raise StoreError(f"job store {self.path}: cannot open: {err}") from err
-            self._writer, self._reader = writer, reader
+            self._writer = writer
+            self._generation += 1
 
     def _connect(self) -> sqlite3.Connection:
         try:
@@ -177,8 +180,9 @@ class JobStore:
             raise StoreError(f"job store {self.path}: cannot open: {err}") from err
 
     def close(self) -> None:
-        with self._write_lock, self._read_lock:
-            connections, self._writer, self._reader = (self._writer, self._reader), None, None
+        with self._write_lock, self._readers_lock:
+            connections, self._writer = [self._writer, *self._all_readers], None
+            self._all_readers = []
         for conn in connections:
             if conn is not None:
                 try:
@@ -201,13 +205,30 @@ class JobStore:
 
     @contextmanager
     def _read(self, what: str) -> Iterator[sqlite3.Connection]:
-        with self._read_lock:
-            if self._reader is None:
-                raise StoreError(f"job store {self.path} is not open")
-            try:
-                yield self._reader
-            except sqlite3.Error as err:
-                raise StoreError(f"job store {self.path}: {what} failed: {err}") from err
+        conn = self._reader()
+        try:
+            yield conn
+        except sqlite3.Error as err:
+            raise StoreError(f"job store {self.path}: {what} failed: {err}") from err
+
+    def _reader(self) -> sqlite3.Connection:
+        """This thread's reading connection, made on its first read."""
+        if self._writer is None:
+            raise StoreError(f"job store {self.path} is not open")
+        conn: sqlite3.Connection | None = getattr(self._readers, "conn", None)
+        if conn is not None and getattr(self._readers, "generation", None) == self._generation:
+            return conn
+        conn = self._connect()
+        try:
+            conn.row_factory = sqlite3.Row
+            conn.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+        except sqlite3.Error as err:
+            conn.close()
+            raise StoreError(f"job store {self.path}: cannot open: {err}") from err
+        with self._readers_lock:
+            self._all_readers.append(conn)
+        self._readers.conn, self._readers.generation = conn, self._generation
+        return conn
 
     @contextmanager
     def _writing(self, what: str) -> Iterator[sqlite3.Connection]:
@@ -236,9 +257,11 @@ class JobStore:
         """
         with self._writing("adding a job") as conn, _transaction(conn):
             cursor = conn.execute(
-                "INSERT INTO jobs (robot, state, reason, request, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?)",
-                (request.robot, JobState.QUEUED.value, "accepted", request.model_dump_json(), at, at),
-            )
+                "INSERT INTO jobs (robot, state, reason, request, brief, created_at, updated_at)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (request.robot, JobState.QUEUED.value, "accepted", request.model_dump_json(), request.brief().to_json(),
+                 at, at),
+            )  # fmt: skip
             job_id = int(cursor.lastrowid or 0)
             _record_event(conn, job_id, at, JobState.QUEUED, "accepted")
             job = _get(conn, job_id)
@@ -305,14 +328,27 @@ class JobStore:
         offset: int = 0,
         newest_first: bool = True,
     ) -> list[Job]:
-        """A page of jobs created in [since, until), newest first unless asked otherwise."""
+        """A page of jobs created in [since, until), newest first unless asked otherwise (without their requests)."""
+        return [job_of(row) for row in self.list_rows(robot, states, since, until, limit, offset, newest_first)]
+
+    def list_rows(
+        self,
+        robot: str | None = None,
+        states: Iterable[JobState] | None = None,
+        since: float | None = None,
+        until: float | None = None,
+        limit: int = 100,
+        offset: int = 0,
+        newest_first: bool = True,
+    ) -> list[sqlite3.Row]:
+        """``list_jobs`` as the database's rows: the query alone (for a thread), ``job_of`` makes the jobs."""
         if limit < 0 or offset < 0:
             raise ValueError(f"limit and offset must not be negative (got {limit}, {offset})")
         where, params = _filter(robot, states, since, until)
         order = "DESC" if newest_first else "ASC"
-        sql = f"SELECT * FROM jobs WHERE {where} ORDER BY created_at {order}, id {order} LIMIT ? OFFSET ?"
+        sql = f"SELECT {_LISTED} FROM jobs WHERE {where} ORDER BY created_at {order}, id {order} LIMIT ? OFFSET ?"
         with self._read("listing jobs") as conn:
-            return [_job(row) for row in conn.execute(sql, (*params, limit, offset))]
+            return conn.execute(sql, (*params, limit, offset)).fetchall()
 
     def count_jobs(
         self,
@@ -328,12 +364,12 @@ class JobStore:
 
     def queued(self, robot: str, limit: int | None = None) -> list[Job]:
         """The robot's queued jobs in the order they run: by id, as accepted (a requeued job keeps its place)."""
-        sql = "SELECT * FROM jobs WHERE robot = ? AND state = ? ORDER BY id"
+        sql = f"SELECT {_LISTED} FROM jobs WHERE robot = ? AND state = ? ORDER BY id"
         params: tuple[object, ...] = (robot, "queued")
         if limit is not None:
             sql, params = sql + " LIMIT ?", (*params, limit)
         with self._read(f"reading the queue of {robot}") as conn:
-            return [_job(row) for row in conn.execute(sql, params)]
+            return [job_of(row) for row in conn.execute(sql, params)]
 
     def transition(self, job_id: int, state: JobState, at: float, reason: str = "") -> Job:
         """Moves a job to ``state`` if the state machine allows it (else JobStateError), recording the event."""
@@ -414,7 +450,7 @@ class JobStore:
                 f"SELECT * FROM jobs WHERE state IN ({', '.join('?' * len(stale))}) ORDER BY id",
                 [s.value for s in stale],
             ).fetchall()
-        return [_job(row) for row in rows]
+        return [job_of(row) for row in rows]
 
     def recover(self, at: float) -> list[Job]:
         """At daemon start: running or paused jobs were cut off (interrupted); planning or ready ones are requeued."""
@@ -523,7 +559,7 @@ def _get(conn: sqlite3.Connection, job_id: int) -> Job:
     row = conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
     if row is None:
         raise JobNotFoundError(f"no job {job_id}")
-    return _job(row)
+    return job_of(row)
 
 
 def _record_event(conn: sqlite3.Connection, job_id: int, at: float, state: JobState, reason: str) -> None:
@@ -551,6 +587,9 @@ def _migrate(conn: sqlite3.Connection) -> None:
         for name, kind in columns.items():
             if name not in present:
                 conn.execute(f"ALTER TABLE {table} ADD COLUMN {name} {kind}")
+    for job_id, request in conn.execute("SELECT id, request FROM jobs WHERE brief IS NULL").fetchall():
+        brief = JobRequest.model_validate_json(request).brief().to_json()
+        conn.execute("UPDATE jobs SET brief = ? WHERE id = ?", (brief, job_id))
 
 
 def _transition(conn: sqlite3.Connection, job_id: int, state: JobState, at: float, reason: str) -> Job:
@@ -583,13 +622,15 @@ def _filter(
     return " AND ".join(clauses) or "1", params
 
 
-def _job(row: sqlite3.Row) -> Job:
+def job_of(row: sqlite3.Row) -> Job:
+    """The job of a row of ``jobs`` (its request only if the row has it)."""
     has_position = row["position_x_um"] is not None and row["position_y_um"] is not None
     return Job(
         id=int(row["id"]),
         robot=str(row["robot"]),
         state=JobState(row["state"]),
-        request=JobRequest.model_validate_json(row["request"]),
+        brief=RequestBrief.from_json(row["brief"]),
+        request_json=row["request"] if "request" in row.keys() else None,  # noqa: SIM118  # a Row, not a dict
         created_at=float(row["created_at"]),
         updated_at=float(row["updated_at"]),
         reason=str(row["reason"]),

@@ -24,7 +24,10 @@ from piezod.errors import CurveError, ExpressionError
 
 MAX_EXPRESSION_CHARS = 500
 MAX_NESTING_DEPTH = 60
-MAX_DERIVATIVE_NODES = 50_000
+#: the largest derivative tree, in nodes as evaluated (shared subtrees counted each time): the cost of every
+#: evaluation of f' and f''. Curves people type stay under 1 000; sin( fifty deep has 49 345 in f'' and took a
+#: check 12 s of CPU to sample over 100 µm.
+MAX_DERIVATIVE_NODES = 5_000
 
 FUNCTIONS: tuple[str, ...] = (
     "sin", "cos", "tan", "asin", "acos", "atan",
@@ -300,8 +303,12 @@ def derivative(node: Node) -> Node:
         ExpressionError: if the derivative grows beyond a sane size.
     """
     result = _derive(node)
-    if count_nodes(result) > MAX_DERIVATIVE_NODES:
-        raise ExpressionError("expression is too complex to differentiate")
+    size = count_nodes(result)
+    if size > MAX_DERIVATIVE_NODES:
+        raise ExpressionError(
+            f"expression is too complex: its derivative would have {size} terms, more than {MAX_DERIVATIVE_NODES} "
+            "(the planner evaluates it, and the next one, at every sample)"
+        )
     return result
 
 

@@ -107,6 +107,7 @@ class Robot:
         self._task: asyncio.Task[None] | None = None
         self._command_waiters: dict[int, asyncio.Future[str | None]] = {}
         self._incompatible = ""
+        self._known_limits: Limits | None = None
         self.needs_stop = True  # make sure the board is stopped before the first job after (re)connecting
         self.on_change: Callable[[Robot], None] | None = None  # connected, board state or ESTOP changed
         self._last_seen: tuple[bool, BoardState | None, bool] = (False, None, False)
@@ -397,7 +398,13 @@ class Robot:
         if waiter is not None and not waiter.done():
             waiter.set_result(refused)
 
+    @property
+    def known_limits(self) -> Limits | None:
+        """The board's limits as it last told them (kept while it is away), None before it ever answered."""
+        return self.session.limits or self._known_limits
+
     def _on_connected(self, info: Info, limits: Limits) -> None:
+        self._known_limits = limits
         log.info(
             "robot %s: board at node %d, protocol %d.%d, firmware %d.%d.%d, %d sectors, queue %d",
             self.name, self.node_id, info.protocol_major, info.protocol_minor, info.firmware_major,

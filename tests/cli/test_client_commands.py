@@ -611,6 +611,10 @@ def test_the_progress_line_on_a_terminal() -> None:
     job = a_job("running", 25)
     line = client_display.progress_line(job)  # type: ignore[arg-type]
     assert line == "job 1 running [#####...............] 25/100  25.0%  leg 25  at (25.000, 0.000) µm  ETA 7.50 s"
+    # on an 80-column terminal the position gives way first; the ETA keeps its unit
+    narrow = client_display.progress_line(job, 79)  # type: ignore[arg-type]
+    assert narrow == "job 1 running [##........] 25/100  25.0%  leg 25  ETA 7.50 s"
+    assert client_display.progress_line(job, 40) == "job 1 running 25/100  25.0%  ETA 7.50 s"  # type: ignore[arg-type]
     shown = io.StringIO()
     display = client_display.JobDisplay(shown, is_tty=True)
     display.update(job)  # type: ignore[arg-type]

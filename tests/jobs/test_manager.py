@@ -78,7 +78,7 @@ def finished(job: Job) -> bool:
 
 async def test_a_job_goes_through_every_state_and_leaves_its_record(tmp_path: Path) -> None:
     async with daemon(tmp_path) as d:
-        job = d.manager.submit(request(name="first"))
+        job = await d.manager.submit(request(name="first"))
         assert job.state is JobState.QUEUED
         done = await until(d, job.id, finished)
         assert done.state is JobState.COMPLETED, done.reason
@@ -98,10 +98,11 @@ async def test_a_job_goes_through_every_state_and_leaves_its_record(tmp_path: Pa
 
 
 async def test_one_robot_runs_its_jobs_in_order_robots_run_in_parallel(tmp_path: Path) -> None:
-    slow = {"execution_speed": 2.0}  # jobs of about a second: they overlap even on a loaded machine
+    slow = {"execution_speed": 0.5}  # jobs of about half a second: they overlap even on a loaded machine
     robots = [robot(n, link="virtual:shared", node_id=i, emulator=slow) for i, n in enumerate(("a", "b"), start=1)]
     async with daemon(tmp_path, *robots) as d:
-        jobs = {name: [d.manager.submit(request(name)) for _ in range(2)] for name in ("a", "b")}
+        submitted = await asyncio.gather(*(d.manager.submit(request(name)) for name in ("a", "b", "a", "b")))
+        jobs = {name: sorted((j for j in submitted if j.robot == name), key=lambda j: j.id) for name in ("a", "b")}
         for job in itertools.chain(*jobs.values()):
             assert (await until(d, job.id, finished, 60.0)).state is JobState.COMPLETED
 
@@ -123,23 +124,23 @@ async def test_one_robot_runs_its_jobs_in_order_robots_run_in_parallel(tmp_path:
 async def test_bad_requests_are_refused_and_nothing_is_stored(tmp_path: Path) -> None:
     async with daemon(tmp_path) as d:
         with pytest.raises(JobNotFoundError, match="no robot named 'z'"):
-            d.manager.submit(request("z"))
+            await d.manager.submit(request("z"))
         with pytest.raises(ParameterError, match="3 sectors, not 4"):
-            d.manager.submit(request(sectors=4))
+            await d.manager.submit(request(sectors=4))
         with pytest.raises(ParameterError, match="α = 45°, not 30°"):
-            d.manager.submit(request(alpha_deg=30.0))
+            await d.manager.submit(request(alpha_deg=30.0))
         with pytest.raises(ParameterError, match="step_um"):
-            d.manager.submit(request(step_um=0.01))
+            await d.manager.submit(request(step_um=0.01))
         with pytest.raises(ExpressionError, match="unknown name"):
-            d.manager.submit(request(curve={**SINE, "expr": "sin(y)"}))
+            await d.manager.submit(request(curve={**SINE, "expr": "sin(y)"}))
         assert d.store.count_jobs() == 0
-        assert d.manager.submit(request(alpha_deg=405.0)).state is JobState.QUEUED  # the same angle
+        assert (await d.manager.submit(request(alpha_deg=405.0))).state is JobState.QUEUED  # the same angle
 
 
 async def test_cancel_pause_resume(tmp_path: Path) -> None:
     async with daemon(tmp_path, robot("a", **SLOW)) as d:
-        running = d.manager.submit(request())
-        queued = d.manager.submit(request())
+        running = await d.manager.submit(request())
+        queued = await d.manager.submit(request())
         await until(d, running.id, lambda j: j.state is JobState.RUNNING and j.progress.segments_done > 5)
         assert (await d.manager.cancel(queued.id)).state is JobState.CANCELLED
         paused = await d.manager.pause(running.id)
@@ -158,8 +159,8 @@ async def test_cancel_pause_resume(tmp_path: Path) -> None:
 
 async def test_estop_ends_the_job_and_holds_the_queue_until_a_person_resumes_it(tmp_path: Path) -> None:
     async with daemon(tmp_path, robot("a", **SLOW)) as d:
-        first = d.manager.submit(request())
-        second = d.manager.submit(request(curve={**SINE, "x_end": -2 * math.pi}))
+        first = await d.manager.submit(request())
+        second = await d.manager.submit(request(curve={**SINE, "x_end": -2 * math.pi}))
         await until(d, first.id, lambda j: j.progress.segments_done > 3)
         assert d.manager.estop() == ["a"]
         assert (await until(d, first.id, finished)).state is JobState.ESTOPPED
@@ -179,7 +180,7 @@ async def test_estop_ends_the_job_and_holds_the_queue_until_a_person_resumes_it(
 async def test_a_held_queue_stays_held_across_a_restart(tmp_path: Path) -> None:
     async with daemon(tmp_path, robot("a", **SLOW)) as d:
         d.manager.estop("a")
-        waiting = d.manager.submit(request())
+        waiting = await d.manager.submit(request())
         assert d.manager.robot_view("a").queue == "held"
     async with daemon(tmp_path, robot("a", **SLOW)) as d:
         view = d.manager.robot_view("a")
@@ -193,13 +194,13 @@ async def test_a_plan_that_cannot_reach_the_goal_fails_with_the_reason(tmp_path:
     arc = {"kind": "parametric", "x": "cos(t)", "y": "sin(t)", "t_start": -math.pi / 4, "t_end": math.pi / 4}
     quad = robot("a", calibration={"sectors": 4, "alpha_deg": 40.0})
     async with daemon(tmp_path, quad) as d:
-        job = d.manager.submit(request(curve=arc))
+        job = await d.manager.submit(request(curve=arc))
         done = await until(d, job.id, finished)
         assert done.state is JobState.FAILED and "did not reach the goal" in done.reason
         assert done.plan_summary is not None and done.plan_summary["status"] == "loop"
         # a curve undefined inside its range is refused when submitted, not found out while planning
         with pytest.raises(CurveError, match="sqrt"):
-            d.manager.submit(request(curve={**SINE, "expr": "sqrt(x)", "x_start": -1.0, "x_end": 1.0}))
+            await d.manager.submit(request(curve={**SINE, "expr": "sqrt(x)", "x_start": -1.0, "x_end": 1.0}))
 
 
 async def test_a_restart_interrupts_the_running_job_and_the_queue_carries_on(tmp_path: Path) -> None:
@@ -226,10 +227,10 @@ async def test_a_restart_interrupts_the_running_job_and_the_queue_carries_on(tmp
 
 async def test_history_filters(tmp_path: Path) -> None:
     async with daemon(tmp_path, robot("a"), robot("b", link="loopback")) as d:
-        jobs = [d.manager.submit(request(name)) for name in ("a", "b", "a")]
+        jobs = [await d.manager.submit(request(name)) for name in ("a", "b", "a")]
         for job in jobs:
             await until(d, job.id, finished)
-        await d.manager.cancel(d.manager.submit(request("b")).id)
+        await d.manager.cancel((await d.manager.submit(request("b"))).id)
         assert [j.id for j in d.manager.history(robot="a")] == [jobs[2].id, jobs[0].id]
         assert len(d.manager.history(states=[JobState.COMPLETED])) == 3
         assert len(d.manager.history(states=[JobState.CANCELLED], robot="b")) == 1
@@ -240,7 +241,7 @@ async def test_history_filters(tmp_path: Path) -> None:
 
 async def test_stopping_the_daemon_stops_the_board_and_interrupts_the_job(tmp_path: Path) -> None:
     async with daemon(tmp_path, robot("a", **SLOW)) as d:
-        job = d.manager.submit(request())
+        job = await d.manager.submit(request())
         await until(d, job.id, lambda j: j.progress.segments_done > 3)
         emulator = d.emulators["a"]
     # the daemon has closed: its board was stopped, not left running into its watchdog
@@ -254,7 +255,7 @@ async def test_stopping_the_daemon_stops_the_board_and_interrupts_the_job(tmp_pa
 async def test_cancel_while_planning_stops_the_planner(tmp_path: Path) -> None:
     long_curve = {**SINE, "x_start": -3000.0, "x_end": 3000.0}  # about 10⁵ legs: seconds of planning
     async with daemon(tmp_path) as d:
-        job = d.manager.submit(request(curve=long_curve))
+        job = await d.manager.submit(request(curve=long_curve))
         await until(d, job.id, lambda j: j.state is JobState.PLANNING)
         while d.manager.live[job.id].planning_fraction == 0.0:  # the planner's process reports its progress
             await asyncio.sleep(0.05)
@@ -271,7 +272,7 @@ async def test_cancel_while_planning_stops_the_planner(tmp_path: Path) -> None:
 async def test_stopping_the_daemon_while_planning_requeues_the_job(tmp_path: Path) -> None:
     long_curve = {**SINE, "x_start": -3000.0, "x_end": 3000.0}
     async with daemon(tmp_path) as d:
-        job = d.manager.submit(request(curve=long_curve))
+        job = await d.manager.submit(request(curve=long_curve))
         await until(d, job.id, lambda j: j.state is JobState.PLANNING)
     assert multiprocessing.active_children() == []
     with JobStore(tmp_path / "jobs.sqlite3") as store:
@@ -282,7 +283,7 @@ async def test_stopping_the_daemon_while_planning_requeues_the_job(tmp_path: Pat
 async def test_estop_of_every_robot(tmp_path: Path) -> None:
     robots = [robot(n, link="virtual:estop", node_id=i, **SLOW) for i, n in enumerate(("a", "b"), start=1)]
     async with daemon(tmp_path, *robots) as d:
-        jobs = [d.manager.submit(request(n)) for n in ("a", "b")]
+        jobs = [await d.manager.submit(request(n)) for n in ("a", "b")]
         for job in jobs:
             await until(d, job.id, lambda j: j.progress.segments_done > 2)
         assert d.manager.estop() == ["a", "b"]

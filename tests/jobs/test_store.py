@@ -197,7 +197,9 @@ def test_list_and_count_filter_page_and_order(store: JobStore) -> None:
     assert store.count_jobs() == 4 and store.count_jobs(robot="r1") == 3
     assert store.count_jobs(robot="r1", states=[S.QUEUED, S.PLANNING], since=10.5) == 1
     assert store.count_jobs(states=[]) == 0 and store.count_jobs(until=10.0) == 0
-    assert store.list_jobs(robot="r2") == [store.get(b.id)]
+    # a listing leaves the requests out (a polyline's may be megabytes), and is the same job otherwise
+    assert store.list_jobs(robot="r2") == [dataclasses.replace(store.get(b.id), request_json=None)]
+    assert store.list_jobs(robot="r2")[0].brief == store.get(b.id).request.brief()
 
 
 def test_queued_gives_a_robots_run_order(store: JobStore) -> None:

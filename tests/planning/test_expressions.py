@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from piezod.errors import CurveError, ExpressionError
 from piezod.planning import expressions as ex
+from piezod.planning.curves import FunctionCurve
 
 
 @pytest.mark.parametrize(
@@ -81,6 +82,19 @@ def test_grammar_evaluates_like_math(text: str, x: float, expected: float) -> No
 def test_bad_expressions_name_the_problem(text: str, message: str) -> None:
     with pytest.raises(ExpressionError, match=message):
         ex.derivative(ex.parse(text))  # what a curve does with its text
+
+
+def test_an_expression_bomb_is_refused_before_anything_evaluates_it() -> None:
+    """251 characters, sin( fifty deep: legal grammar, but its second derivative has 49 345 nodes, each evaluated
+    at every sample (a check of x from 0 to 100 took 12 s of CPU)."""
+    bomb = "sin(" * 50 + "x" + ")" * 50
+    tree = ex.parse(bomb)
+    first = ex.derivative(tree)  # 1 374 nodes: still fine
+    with pytest.raises(ExpressionError, match=r"too complex: its derivative would have 49345 terms, more than 5000"):
+        ex.derivative(first)
+    with pytest.raises(ExpressionError, match="too complex"):
+        FunctionCurve(bomb, 0.0, 100.0)
+    ex.derivative(ex.derivative(ex.parse("sin(" * 12 + "x" + ")" * 12)))  # deep, but not a bomb
 
 
 def test_the_variable_is_chosen_per_curve() -> None:

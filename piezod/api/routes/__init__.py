@@ -12,6 +12,7 @@ from typing import Any
 
 from piezod.daemon.daemon import Daemon
 from piezod.daemon.metrics import Metrics
+from piezod.daemon.pacing import Pacer
 from piezod.daemon.workers import ChildPool
 from piezod.jobs.manager import JobManager
 
@@ -25,3 +26,4 @@ class Context:
     changes: Sequence[Any]  # the dependencies of every endpoint that changes anything (the API key)
     metrics: Metrics
     plotters: ChildPool
+    pacer: Pacer  # one step of heavy work on the loop at a time (the manager's)

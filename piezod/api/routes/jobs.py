@@ -1,16 +1,23 @@
-"""Jobs and plans: dry runs, submission, history, one job, its plan and plot, cancel, pause, resume."""
+"""Jobs and plans: dry runs, submission, history, one job, its plan, trace and plot, cancel, pause, resume.
+
+Listings are summaries (no request, no arrays); the big arrays have endpoints of their own
+(``/plan`` for the legs, ``/trace`` and ``/trace.csv`` for the path executed), written a chunk at
+a time (``api.documents``), and what is read from the disk for them is read in a thread.
+"""
 
 from __future__ import annotations
 
 import asyncio
 import time
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Path, Query, Response
+from fastapi import APIRouter, HTTPException, Path, Query, Request, Response
+from fastapi.responses import StreamingResponse
 
+from piezod.api.documents import csv_points, json_with_array, point_rows
 from piezod.api.routes import Context
-from piezod.api.schemas import JobListOut, JobOut, PlanOut
-from piezod.api.views import job_out, plan_out
+from piezod.api.schemas import JobListOut, JobOut, PlanOut, TraceOut
+from piezod.api.views import job_document, job_summary, plan_document, plan_out
 from piezod.errors import InputError, JobNotFoundError
 from piezod.jobs.model import JobRequest
 from piezod.jobs.states import JobState
@@ -18,31 +25,36 @@ from piezod.jobs.views import JobView
 from piezod.plotting import plan_png
 
 JobId = Annotated[int, Path(ge=1, le=2**63 - 1, description="the job's id")]
+JSON = "application/json"
+#: job summaries built in one step of a listing (a few ms)
+LISTED_AT_ONCE = 100
 
 
 def router(context: Context) -> APIRouter:
-    manager = context.manager
+    manager, pacer = context.manager, context.pacer
     routes = APIRouter(tags=["jobs"])
 
     @routes.post("/v1/plan", response_model=PlanOut, dependencies=list(context.changes))
-    async def dry_run(request: JobRequest, legs: bool = True) -> PlanOut:
+    async def dry_run(request: JobRequest, http: Request, legs: bool = True) -> Any:
         """Plan a job without moving anything: legs, segments, n, status, estimated duration."""
         try:
-            plan, summary = await manager.dry_run(request)
+            plan, summary = await manager.dry_run(request, client=client_of(http))
         except JobNotFoundError as err:
             raise InputError(str(err), field="robot") from err
-        return plan_out(plan, summary, legs)
+        if not legs:
+            return plan_out(plan, summary)
+        return StreamingResponse(plan_document(plan, summary, pacer), media_type=JSON)
 
     @routes.post("/v1/jobs", status_code=201, response_model=JobOut, dependencies=list(context.changes))
-    async def submit(request: JobRequest, response: Response) -> JobOut:
+    async def submit(request: JobRequest, http: Request) -> Response:
         """Accept a job for its robot's queue; it is stored before this returns."""
-        try:  # the checks sample the curve and the store waits for the disk: both off the event loop
-            job = await asyncio.to_thread(manager.accept, request)
+        try:  # the checks run in a worker process, the store's sync in a thread: both off the event loop
+            job = await manager.accept(request, client=client_of(http))
         except JobNotFoundError as err:  # an unknown robot is the body's fault
             raise InputError(str(err), field="robot") from err
         manager.announce(job)
-        response.headers["Location"] = f"/v1/jobs/{job.id}"
-        return job_out(manager.view(job.id))
+        headers = {"Location": f"/v1/jobs/{job.id}"}
+        return Response(job_document(manager.view(job.id)), status_code=201, media_type=JSON, headers=headers)
 
     @routes.get("/v1/jobs", response_model=JobListOut)
     async def list_jobs(
@@ -52,24 +64,60 @@ def router(context: Context) -> APIRouter:
         until: float | None = None,
         limit: Annotated[int, Query(ge=1, le=1000)] = 100,
         offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
-    ) -> JobListOut:
-        """Jobs, newest first, filtered by robot, state and creation time."""
+    ) -> Any:
+        """Jobs, newest first, filtered by robot, state and creation time: summaries, without requests or arrays."""
         if robot is not None:
             manager.robot_view(robot)
-        views, total = manager.views(robot=robot, states=state, since=since, until=until, limit=limit, offset=offset)
-        return JobListOut(jobs=[job_out(v) for v in views], total=total, limit=limit, offset=offset)
+        views, total = await manager.page(
+            robot=robot, states=state, since=since, until=until, limit=limit, offset=offset
+        )
+        head = {"total": total, "limit": limit, "offset": offset}
+
+        def rows(start: int, stop: int) -> list[Any]:
+            return [job_summary(v) for v in views[start:stop]]
+
+        document = json_with_array(pacer, head, "jobs", len(views), rows, chunk=LISTED_AT_ONCE)
+        return StreamingResponse(document, media_type=JSON)
 
     @routes.get("/v1/jobs/{job_id}", response_model=JobOut)
-    async def get_job(job_id: JobId) -> JobOut:
-        return job_out(manager.view(job_id))
+    async def get_job(job_id: JobId) -> Response:
+        """A job in full: state, reason, progress, timings, plan summary and the request as submitted."""
+        return Response(job_document(manager.view(job_id)), media_type=JSON)
 
     @routes.get("/v1/jobs/{job_id}/plan", response_model=PlanOut)
-    async def get_plan(job_id: JobId, legs: bool = True) -> PlanOut:
+    async def get_plan(job_id: JobId, legs: bool = True) -> Any:
+        """The job's plan: its summary and (unless ``?legs=false``) every leg."""
         job = manager.get(job_id)
-        plan = manager.plan_of(job_id)
+        plan = await asyncio.to_thread(manager.plan_of, job_id)
         if plan is None:
             raise HTTPException(409, f"job {job_id} is {job.state} and has no plan yet")
-        return plan_out(plan, job.plan_summary or {}, legs)
+        if not legs:
+            return plan_out(plan, job.plan_summary or {})
+        return StreamingResponse(plan_document(plan, job.plan_summary or {}, pacer), media_type=JSON)
+
+    @routes.get("/v1/jobs/{job_id}/trace", response_model=TraceOut)
+    async def trace(job_id: JobId) -> StreamingResponse:
+        """The path the robot followed so far, as the daemon estimates it (dead reckoning from the board's count)."""
+        manager.get(job_id)
+        points = await asyncio.to_thread(manager.trace_of, job_id)
+        head = {"job": job_id, "source": "estimated", "unit": "µm"}
+        return StreamingResponse(
+            json_with_array(pacer, head, "points_um", len(points), point_rows(points)), media_type=JSON
+        )
+
+    @routes.get(
+        "/v1/jobs/{job_id}/trace.csv",
+        response_class=StreamingResponse,
+        responses={200: {"content": {"text/csv": {}}, "description": "x_um,y_um per line, estimated"}},
+    )
+    async def trace_csv(job_id: JobId) -> StreamingResponse:
+        """The same path as CSV, for a spreadsheet or numpy.loadtxt."""
+        manager.get(job_id)
+        points = await asyncio.to_thread(manager.trace_of, job_id)
+        return StreamingResponse(
+            csv_points(pacer, points, "x_um,y_um"), media_type="text/csv",
+            headers={"Content-Disposition": f'attachment; filename="job-{job_id}-trace.csv"'},
+        )  # fmt: skip
 
     @routes.get(
         "/v1/jobs/{job_id}/plot.png",
@@ -79,10 +127,10 @@ def router(context: Context) -> APIRouter:
     async def plot(job_id: JobId) -> Response:
         """The curve, its ε-tube, the planned legs by sector, and the path executed so far."""
         job = manager.get(job_id)
-        plan = manager.plan_of(job_id)
+        plan = await asyncio.to_thread(manager.plan_of, job_id)
         if plan is None:
             raise HTTPException(409, f"job {job_id} is {job.state} and has no plan yet")
-        trace = manager.trace_of(job_id)
+        trace = await asyncio.to_thread(manager.trace_of, job_id)
         png = await context.plotters.run(
             plan_png,
             job.request.build_curve,
@@ -94,26 +142,26 @@ def router(context: Context) -> APIRouter:
         return Response(png, media_type="image/png")
 
     @routes.post("/v1/jobs/{job_id}/cancel", response_model=JobOut, dependencies=list(context.changes))
-    async def cancel(job_id: JobId) -> JobOut:
+    async def cancel(job_id: JobId) -> Response:
         """Cancel a job: a running one stops where it is. 503 if its new state could not be stored (yet)."""
         await manager.cancel(job_id)
         view = await _settled(context, job_id)
         await manager.stored(job_id, "cancelled")
-        return job_out(view)
+        return Response(job_document(view), media_type=JSON)
 
     @routes.post("/v1/jobs/{job_id}/pause", response_model=JobOut, dependencies=list(context.changes))
-    async def pause(job_id: JobId) -> JobOut:
+    async def pause(job_id: JobId) -> Response:
         """Pause (HOLD) a running job where it is."""
         await manager.pause(job_id)
         await manager.stored(job_id, "paused")
-        return job_out(manager.view(job_id))
+        return Response(job_document(manager.view(job_id)), media_type=JSON)
 
     @routes.post("/v1/jobs/{job_id}/resume", response_model=JobOut, dependencies=list(context.changes))
-    async def resume(job_id: JobId) -> JobOut:
+    async def resume(job_id: JobId) -> Response:
         """Resume a paused job."""
         await manager.resume(job_id)
         await manager.stored(job_id, "resumed")
-        return job_out(manager.view(job_id))
+        return Response(job_document(manager.view(job_id)), media_type=JSON)
 
     return routes
 
@@ -126,3 +174,8 @@ async def _settled(context: Context, job_id: int, timeout_s: float = 3.0) -> Job
         await asyncio.sleep(0.01)
         view = context.manager.view(job_id)
     return view
+
+
+def client_of(http: Request) -> str:
+    """Who asks, for the per-client bound on checks: the peer's address."""
+    return http.client.host if http.client is not None else "unknown"

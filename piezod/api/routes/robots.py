@@ -19,10 +19,8 @@ def router(context: Context) -> APIRouter:
 
         Each robot stays latched until its fault is cleared, and its queue held until it is resumed.
         """
-        if robot is not None:
-            manager.robot_view(robot)
-        names = manager.estop(robot)
-        return EstopOut(estopped=names, not_connected=[n for n in names if not manager.robot_view(n).robot.connected])
+        names = manager.estop(robot)  # first of all (an unknown name is refused before anything is sent)
+        return EstopOut(estopped=names, not_connected=[n for n in names if not manager.slots[n].robot.connected])
 
     @routes.post("/v1/robots/{name}/clear-fault", response_model=RobotOut, dependencies=list(context.changes))
     async def clear_fault(name: str) -> RobotOut:
