@@ -10,6 +10,7 @@ import io
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -18,10 +19,14 @@ from matplotlib.figure import Figure
 
 from piezod.errors import InputError
 from piezod.planning.curves import Curve
-from piezod.planning.plan import Plan
+from piezod.planning.plan import Plan, PlanStatus
 from piezod.planning.tube import CurveDistance
 
 PLOT_FORMATS = (".png", ".svg", ".pdf")
+#: a plan this much wider than high (or higher than wide) is drawn not to scale
+EQUAL_ASPECT_UP_TO = 8.0
+#: points of an executed path drawn at most (the deviation panel measures all of them)
+MAX_DRAWN_POINTS = 20_000
 _SECTOR_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
                    "#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#393b79", "#637939")  # fmt: skip
 
@@ -65,6 +70,7 @@ def draw_plan(
     unit: str = "",
     executed: np.ndarray | None = None,
     executed_label: str = "executed",
+    legend_at: Literal["best", "lower left"] = "best",
 ) -> None:
     """Draw one plan on ``ax``: curve, tube, legs by sector, start and goal, and the path executed if given."""
     epsilon = plan.settings.epsilon
@@ -85,22 +91,33 @@ def draw_plan(
         ys = np.column_stack((segments[:, :, 1], np.full(len(segments), np.nan))).ravel()
         ax.plot(xs, ys, color=colour, linewidth=1.4, label=f"sector {j} (γ = {angles[j - 1]:g}°)")
     if executed is not None and len(executed):
-        # dashed over the legs, so that where the two agree both stay visible
-        ax.plot(executed[:, 0], executed[:, 1], color="#4b0082", linewidth=0.8, linestyle=(0, (2, 2)),
-                marker=".", markersize=2.5, label=executed_label)  # fmt: skip
+        # dashed over the legs, so that where the two agree both stay visible; a long path is thinned for the
+        # picture (10⁶ points would take matplotlib seconds and show nothing more)
+        shown = executed[:: max(1, len(executed) // MAX_DRAWN_POINTS)]
+        marker = "." if len(shown) <= 2000 else ""
+        ax.plot(shown[:, 0], shown[:, 1], color="#4b0082", linewidth=0.8, linestyle=(0, (2, 2)),
+                marker=marker, markersize=2.5, label=executed_label)  # fmt: skip
     if plan.start_point is not None:
         ax.plot(*plan.start_point, marker="o", color="#2ca02c", markersize=6, linestyle="none", label="start")
     goal = centre[-1]
     ax.plot(goal[0], goal[1], marker="*", color="#d62728", markersize=10, linestyle="none", label="goal")
-    ax.set_aspect("equal", adjustable="datalim")
     ax.grid(True, linewidth=0.3)
     suffix = f" [{unit}]" if unit else ""
-    ax.set_xlabel(f"x{suffix}")
-    ax.set_ylabel(f"y{suffix}")
+    width, height = np.ptp(outline, axis=0)
+    if width > EQUAL_ASPECT_UP_TO * height or height > EQUAL_ASPECT_UP_TO * width:
+        suffix += ", not to scale"  # a long flat curve drawn to scale is a bar: let it have some height
+    else:
+        ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel(f"x [{unit}]" if unit else "x")
+    ax.set_ylabel(f"y{suffix}" if unit else "y")
     heading = title or plan.curve
-    length = f"ε = {epsilon:g} {unit}".rstrip()
-    ax.set_title(f"{heading}\nplan: n = {plan.switching_points} legs, {length}, {plan.status}", fontsize=9)
-    ax.legend(fontsize=6, loc="best")
+    tolerance = f"ε = {epsilon:g} {unit}".rstrip()
+    if plan.status is PlanStatus.REACHED:
+        planned = f"planned: {plan.switching_points} legs to the goal, {tolerance}"
+    else:
+        planned = f"planned: {plan.status} after {plan.switching_points} legs, {tolerance}"
+    ax.set_title(f"{heading}\n{planned}", fontsize=9)
+    ax.legend(fontsize=6, loc=legend_at)
 
 
 def _figure(width_in: float, height_in: float) -> Figure:
@@ -145,20 +162,34 @@ def plan_png(
     It takes the curve's factory (``JobRequest.build_curve``), not the curve, because it runs in
     worker processes (``piezod.daemon.workers``) and a parsed expression does not pickle.
     """
-    curve = build_curve()
+    figure = job_figure(build_curve(), plan, title=title, unit=unit, executed=executed, executed_label=executed_label)
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=dpi)
+    return buffer.getvalue()
+
+
+def job_figure(
+    curve: Curve,
+    plan: Plan,
+    *,
+    title: str,
+    unit: str = "",
+    executed: np.ndarray | None = None,
+    executed_label: str = "executed (estimated)",
+) -> Figure:
+    """``plan_png``'s figure: the plan and its worst stretch above, the deviation along the curve below."""
     figure = _figure(8, 9.5)
     grid = figure.add_gridspec(2, 1, height_ratios=(2.2, 1))
     top, bottom = figure.add_subplot(grid[0]), figure.add_subplot(grid[1])
-    draw_plan(top, curve, plan, unit=unit, executed=executed, executed_label=executed_label)
+    draw_plan(top, curve, plan, unit=unit, executed=executed, executed_label=executed_label, legend_at="lower left")
     top.set_title(f"{title}\n{top.get_title()}", fontsize=9)
     epsilon = plan.settings.epsilon
     planned = deviation_profile(curve, plan.path(), epsilon)
-    bottom.plot(planned.arc_um, planned.distance_um, color="#1f77b4", linewidth=0.8, label="planned legs")
+    bottom.plot(*planned.envelope(), color="#1f77b4", linewidth=0.9, label="planned legs")
     worst = planned
     if executed is not None and len(executed) > 1:
         done = deviation_profile(curve, executed, epsilon)
-        bottom.plot(done.arc_um, done.distance_um, color="#4b0082", linewidth=0.8, linestyle=(0, (2, 1)),
-                    label=executed_label)  # fmt: skip
+        bottom.plot(*done.envelope(), color="#4b0082", linewidth=0.9, label=executed_label)
         worst = done if done.worst_um > planned.worst_um else planned
     bottom.axhline(epsilon, color="#d62728", linewidth=0.8, linestyle="--", label=f"ε = {epsilon:g} {unit}".rstrip())
     bottom.set_xlim(0, max(planned.curve_length_um, 1e-12))
@@ -168,13 +199,10 @@ def plan_png(
     bottom.set_ylabel(f"distance from the curve{suffix}")
     bottom.grid(True, linewidth=0.3)
     bottom.legend(fontsize=7, loc="upper right")
-    bottom.set_title(
-        f"deviation: worst {worst.worst_um:.4g} {unit} at {worst.worst_arc_um:.4g} {unit} along", fontsize=9
-    )
+    where = f"worst {worst.worst_um:.4g} {unit} at {worst.worst_arc_um:.4g} {unit} along the curve"
+    bottom.set_title(f"deviation from the curve: {where}", fontsize=9)
     _inset_of_worst(top, curve, plan, executed, worst, unit)
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=dpi)
-    return buffer.getvalue()
+    return figure
 
 
 @dataclass(frozen=True)
@@ -185,6 +213,18 @@ class DeviationProfile:
     distance_um: np.ndarray
     points_um: np.ndarray  # the samples themselves
     curve_length_um: float
+
+    def envelope(self, bins: int = 800) -> tuple[np.ndarray, np.ndarray]:
+        """The largest distance in each of ``bins`` stretches of the curve, as a step line: what a zigzag
+        between g* and g** looks like from far away (every sample would be a solid block)."""
+        if len(self.arc_um) <= 8 * bins:  # few enough to draw each
+            order = np.argsort(self.arc_um, kind="stable")
+            return self.arc_um[order], self.distance_um[order]
+        edges = np.linspace(0.0, max(self.curve_length_um, float(self.arc_um.max()), 1e-12), bins + 1)
+        which = np.clip(np.searchsorted(edges, self.arc_um, side="right") - 1, 0, bins - 1)
+        worst = np.full(bins, np.nan)
+        np.fmax.at(worst, which, self.distance_um)
+        return np.repeat(edges, 2)[1:-1], np.repeat(worst, 2)
 
     @property
     def worst_um(self) -> float:

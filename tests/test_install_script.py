@@ -43,11 +43,15 @@ def snapshot(root: Path) -> dict[str, tuple[int, str]]:
 
 def test_the_example_configuration_is_valid() -> None:
     config = load_config(CONFIG)
-    robots = [(r.name, r.link, r.node_id) for r in config.robots]
-    assert robots == [("stage-a", "socketcan:can0", 1), ("stage-b", "serial:/dev/ttyUSB0", 1)]
+    robots = [(r.name, r.link, r.node_id, r.emulated) for r in config.robots]
+    assert robots == [
+        ("stage-a", "socketcan:can0", 1, False),
+        ("stage-b", "serial:/dev/ttyUSB0", 1, False),
+        ("demo", "loopback", 1, True),  # the README says so: one emulated robot to try the service with
+    ]
     assert config.robots[0].bitrate is None  # SocketCAN: the interface has the bit rate
     assert config.robots[1].baudrate == 921_600
-    assert [len(r.calibration.build().speed_um_s) for r in config.robots] == [3, 1]
+    assert [len(r.calibration.build().speed_um_s) for r in config.robots] == [3, 1, 1]
     assert config.daemon.listen_host == "127.0.0.1" and config.daemon.api_key is None  # the key comes from a file
 
 

@@ -103,12 +103,6 @@ def _add_submit_arguments(parser: argparse.ArgumentParser) -> None:
     # the same curve flags as `piezod plan`, without its output and emulation flags
     curve = parser.add_argument_group("curve (instead of JOB.json: one of --expr, --x-expr/--y-expr, --points; µm)")
     add_curve_arguments(curve)
-    curve.add_argument(
-        "--unit",
-        choices=["um", "mm"],
-        default="um",
-        help="accepted for command lines copied from `piezod plan`; jobs are in µm, so mm is refused",
-    )
     job = parser.add_argument_group("job (with JOB.json, these override its fields)")
     job.add_argument("--robot", metavar="NAME", help="the robot (default: the daemon's only robot)")
     job.add_argument("--epsilon", type=float, metavar="UM", help="tube half-width ε in µm (default 0.1)")
@@ -127,10 +121,6 @@ _CURVE_FLAGS = ("expr", "x_start", "x_end", "x_expr", "y_expr", "t_start", "t_en
 
 def curve_body_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """The API's curve object for the flags of `piezod plan` (the same checks as cli.curve_from_args)."""
-    if args.unit != "um":
-        raise UsageError(
-            "jobs are in µm (the API has no unit): give the curve in µm (mm × 1000), without --unit mm", field="unit"
-        )
     given = [name for name in ("expr", "x_expr", "points") if getattr(args, name) is not None]
     if args.y_expr is not None and "x_expr" not in given:
         given.append("x_expr")

@@ -354,7 +354,6 @@ def test_a_bad_curve_is_one_error_line(daemon: Daemon, args: list[str], says: st
     ("args", "says"),
     [
         (["--expr", "x", "--x-start", "0"], "--expr needs --x-end"),  # found before asking the daemon
-        (["--expr", "x", "--x-start", "0", "--x-end", "1", "--unit", "mm"], "jobs are in µm"),
         (["--x-expr", "cos(t)", "--t-start", "0", "--t-end", "1"], "--y-expr"),
         (["--expr", "x", "--x-start", "0", "--x-end", "1", "--robot", "nope"], "no robot named 'nope'"),
         (["--expr", "x", "--x-start", "0", "--x-end", "1e9", "--epsilon", "-1"], "epsilon_um"),

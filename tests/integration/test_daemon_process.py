@@ -131,13 +131,17 @@ def test_sigkill_mid_job_then_restart_interrupts_it_and_the_queue_carries_on(tmp
         assert store.get(first.id).state is JobState.RUNNING  # as the killed daemon left it
         daemon = piezod("serve", "--config", str(config), "--state-dir", str(state), "--port", "0")
         try:
-            interrupted = wait_for(store, first.id, lambda j: j.state is JobState.INTERRUPTED, 30.0)
+            interrupted = wait_for(store, first.id, lambda j: "counted by the board" in j.reason, 30.0)
             done = wait_for(store, second.id, lambda j: j.state.is_finished)
         finally:
             stop(daemon)
+        assert interrupted.state is JobState.INTERRUPTED
         assert "the daemon stopped while the job was running" in interrupted.reason
-        assert f"of {interrupted.progress.segments_total} segments executed" in interrupted.reason
-        assert interrupted.progress.segments_done >= 20
+        # the count stored last lagged behind (progress is stored five times a second); the board's is exact
+        executed_before = sum(r["completed"] == "1" for r in before_restart)
+        total = interrupted.progress.segments_total
+        assert interrupted.progress.segments_done == executed_before >= 20
+        assert f"; {executed_before} of {total} segments executed (counted by the board)" in interrupted.reason
         assert done.state is JobState.COMPLETED, done.reason
         # the next job's segments, exactly once and in order, after the ones the first job got done
         after = executed(log)[len(before_restart) :]
