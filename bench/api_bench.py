@@ -1,17 +1,20 @@
 """REST API latency under load, from another process, while a job streams at full rate.
 
-Run: python bench/api_bench.py [--rate 200] [--seconds 10] [--estops 30]
+Run: python bench/api_bench.py [--rate 200] [--post-rate 50] [--seconds 10] [--estops 30]
 
 As in the lab: `piezod serve` in one process, the board of robot "stream" in another
 (`piezod emulate` behind an slcan adapter on a pty, recording every frame it receives with
 its arrival time). The board executes each segment in its own time and its legs take about
 140 µs each, so a job streams as many segments per second as a saturated 1 Mbit/s CAN bus
 carries (about 7,000). While a long job (about 190,000 segments) streams, this process sends,
-open loop at ``--rate`` requests per second:
-1. GET /v1/jobs/{id} of the streaming job, for ``--seconds``;
-2. POST /v1/jobs of a 100-leg job, for half as long, to robot "queue" (emulated in the
-   daemon, e-stopped first, so its jobs stay queued: this measures accepting a job, not
-   planning a thousand of them behind it);
+open loop:
+1. GET /v1/jobs/{id} of the streaming job, ``--rate`` a second for ``--seconds``;
+2. POST /v1/jobs of a 100-leg job, ``--post-rate`` a second for half as long, to robot "queue"
+   (emulated in the daemon, e-stopped first, so its jobs stay queued: this measures accepting a
+   job, not planning a thousand of them behind it), from eight client addresses in turn
+   (127.0.0.2 to 127.0.0.9: one client may have only ``max_checks_per_client`` in flight). Each
+   submission's checks run in a worker process at a lower CPU priority than the daemon, here
+   sharing CPU 1 with the board and the load generator: at 200 a second they fall behind;
 and reports p50/p99 of each (targets: p99 < 20 ms and < 100 ms), with the streaming rate.
 3. POST /v1/estop?robot=stream in the middle of a job, ``--estops`` times: from the request to
    the moment the ESTOP frame reaches the board process (its recorder's timestamp),
@@ -19,13 +22,15 @@ and reports p50/p99 of each (targets: p99 < 20 ms and < 100 ms), with the stream
 
 With two CPUs or more, the daemon runs on CPU 0 and the emulated board and this load generator
 on CPU 1 (``--no-pin`` to let them share): on a lab machine the board is hardware and the users
-are elsewhere, so their stand-ins should not take the daemon's CPU.
+are elsewhere, so their stand-ins should not take the daemon's CPU. The daemon's worker processes
+(checks, plans) may run on either, as they would unpinned.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import os
 import re
 import signal
@@ -126,17 +131,47 @@ class Server:
         self.process.wait(timeout=60)
 
 
+def unpin_workers(daemon_pid: int, timeout_s: float = 30.0) -> None:
+    """Let the daemon's worker processes run on any CPU: its forkserver (a child of the daemon), once it
+    has started, and the children it has forked already (those it forks later inherit this)."""
+    every_cpu = set(range(os.cpu_count() or 1))
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        forkservers = [
+            pid for pid in children_of(daemon_pid) if b"forkserver" in Path(f"/proc/{pid}/cmdline").read_bytes()
+        ]
+        if forkservers:
+            time.sleep(3.0)  # its warm-up: the spares it starts at once
+            for pid in [*forkservers, *(c for f in forkservers for c in children_of(f))]:
+                os.sched_setaffinity(pid, every_cpu)
+            return
+        time.sleep(0.1)
+    raise SystemExit("the daemon's forkserver did not start")
+
+
+def children_of(pid: int) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(entry.name))
+    return found
+
+
 async def open_loop(rate_per_s: float, seconds: float, request: Any) -> list[float]:
     """Send at a fixed schedule (not waiting for answers): latencies in seconds."""
     latencies: list[float] = []
-    failures = 0
+    failures: dict[int, int] = {}
 
     async def one() -> None:
-        nonlocal failures
         started = time.perf_counter()
         response = await request()
         if response.status_code >= 400:
-            failures += 1
+            failures[response.status_code] = failures.get(response.status_code, 0) + 1
         latencies.append(time.perf_counter() - started)
 
     tasks = []
@@ -148,7 +183,7 @@ async def open_loop(rate_per_s: float, seconds: float, request: Any) -> list[flo
         tasks.append(asyncio.ensure_future(one()))
     await asyncio.gather(*tasks)
     if failures:
-        print(f"  warning: {failures} requests failed")
+        print(f"  warning: requests that failed, by status: {failures}")
     return latencies
 
 
@@ -194,14 +229,22 @@ async def run(args: argparse.Namespace, url: str, traffic: Path) -> None:
 
         gets = await open_loop(args.rate, args.seconds, lambda: client.get(f"/v1/jobs/{job_id}"))
         await client.post("/v1/estop", params={"robot": "queue"})
-        posts = await open_loop(args.rate, args.seconds / 2, lambda: client.post("/v1/jobs", json=SMALL_JOB))
+        submitters = [
+            httpx.AsyncClient(base_url=url, headers={"X-API-Key": KEY}, timeout=30, limits=limits,
+                              transport=httpx.AsyncHTTPTransport(local_address=f"127.0.0.{2 + i}", limits=limits))
+            for i in range(8)
+        ]  # fmt: skip
+        turn = itertools.cycle(submitters)
+        posts = await open_loop(args.post_rate, args.seconds / 2, lambda: next(turn).post("/v1/jobs", json=SMALL_JOB))
+        for submitter in submitters:
+            await submitter.aclose()
 
         after = (await client.get(f"/v1/jobs/{job_id}")).json()
         rate = (after["progress"]["segments_done"] - before) / (time.perf_counter() - t0)
         print(f"streaming meanwhile: {rate:,.0f} segments/s ({after['state']})")
         legs = (await client.post("/v1/plan?legs=false", json=SMALL_JOB)).json()["switching_points"]
         print(f"GET  /v1/jobs/{{id}} at {args.rate:g}/s: {quantiles_ms(gets)} ({len(gets)} requests)")
-        print(f"POST /v1/jobs ({legs}-leg job) at {args.rate:g}/s: {quantiles_ms(posts)} ({len(posts)} requests)")
+        print(f"POST /v1/jobs ({legs}-leg job) at {args.post_rate:g}/s: {quantiles_ms(posts)} ({len(posts)} requests)")
         await client.post(f"/v1/jobs/{job_id}/cancel")
 
         latencies = []
@@ -219,6 +262,7 @@ async def run(args: argparse.Namespace, url: str, traffic: Path) -> None:
             if frames:
                 latencies.append(frames[0] - sent_at)
             await client.post("/v1/robots/stream/clear-fault")
+            await client.post("/v1/robots/stream/queue/resume")  # an ESTOP holds the queue until this
         if latencies:
             print(f"POST /v1/estop to the frame at the board: {quantiles_ms(latencies)} ({len(latencies)} rounds)")
         else:
@@ -227,7 +271,11 @@ async def run(args: argparse.Namespace, url: str, traffic: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rate", type=float, default=200.0, help="requests per second (default 200)")
+    parser.add_argument("--rate", type=float, default=200.0, help="GET requests per second (default 200)")
+    parser.add_argument(
+        "--post-rate", type=float, default=50.0,
+        help="submissions per second (default 50: each one's checks take a worker process a few ms of CPU)",
+    )  # fmt: skip
     parser.add_argument("--seconds", type=float, default=10.0, help="seconds of GET load (default 10)")
     parser.add_argument("--estops", type=int, default=30, help="ESTOP rounds (default 30)")
     parser.add_argument("--server-log", type=Path, help="write the daemon's log here")
@@ -243,6 +291,8 @@ def main() -> None:
         config_path.write_text(config(board.pty), encoding="utf-8")
         try:
             server = Server(config_path, state, args.server_log, 0 if pin else None)
+            if pin:
+                unpin_workers(server.process.pid)
             print(f"daemon on CPU 0, board and load on CPU 1: {pin}")
             try:
                 asyncio.run(run(args, server.url, traffic))

@@ -20,13 +20,11 @@ from piezod.api.routes import Context, events, health, jobs, robots
 from piezod.api.schemas import ERRORS
 from piezod.daemon.daemon import Daemon
 from piezod.daemon.metrics import Metrics
-from piezod.daemon.workers import ChildPool
 
 
 def create_app(daemon: Daemon, *, api_key: str | None = None, max_body_bytes: int = 2_000_000) -> FastAPI:
     """The API for ``daemon`` (already started by the caller)."""
     metrics = Metrics(daemon)
-    plotters = ChildPool(1, preload=["piezod.plotting"])  # matplotlib is CPU-bound Python too
     # the docs' assets (Swagger UI, ReDoc) come from the package, not from a CDN: labs work offline
     app = FastAPIOffline(
         title="piezod",
@@ -49,7 +47,7 @@ def create_app(daemon: Daemon, *, api_key: str | None = None, max_body_bytes: in
         if not secrets.compare_digest(given.encode(), api_key.encode()):
             raise HTTPException(401, "wrong API key")
 
-    context = Context(daemon, daemon.manager, [Depends(require_key)], metrics, plotters, daemon.manager.pacer)
+    context = Context(daemon, daemon.manager, [Depends(require_key)], metrics, daemon.plotters, daemon.manager.pacer)
     for area in (jobs, robots, events, health):
         app.include_router(area.router(context))
     return app

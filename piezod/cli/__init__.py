@@ -15,12 +15,14 @@ import sys
 from collections.abc import Sequence
 
 from piezod import __version__
-from piezod.cli import emulate, jobs, paper, plan, serve
-from piezod.cli.common import UsageError
 from piezod.errors import PiezodError
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # Imported here, not above: the daemon's worker processes run the `piezod` script again before
+    # each task (see piezod.daemon.workers), and all of the commands at import cost 60 ms of each.
+    from piezod.cli import emulate, jobs, paper, plan, serve
+
     parser = argparse.ArgumentParser(
         prog="piezod",
         description="Plan and drive a mobile piezorobot along a curve by the switching leg method.",
@@ -49,4 +51,4 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
 
-__all__ = ["UsageError", "build_parser", "main"]
+__all__ = ["build_parser", "main"]

@@ -31,6 +31,8 @@ from piezod.streaming import Port, Robot, StreamConfig
 log = logging.getLogger(__name__)
 
 DATABASE_NAME = "jobs.sqlite3"
+#: children kept waiting for submissions' checks and dry runs: as many as are in flight at 200 requests/s
+CHECKER_SPARES = 4
 
 
 @dataclass
@@ -57,8 +59,12 @@ class Daemon:
             before_job = emulator.place if emulator is not None else None
             slots[robot.name] = RobotSlot(robot, emulated=emulator is not None, before_job=before_job)
         settings = self.config.daemon
+        # every pool before the forkserver starts, so that it imports what each of them needs once;
+        # spares where a person waits for the answer (a submission's checks, a dry run, a plot)
         planners = ChildPool(settings.planner_processes or os.cpu_count() or 1, preload=PLANNER_MODULES)
-        checkers = ChildPool(settings.max_concurrent_checks, preload=PLANNER_MODULES)
+        checkers = ChildPool(settings.max_concurrent_checks, preload=PLANNER_MODULES, spares=CHECKER_SPARES)
+        self.plotters = ChildPool(1, preload=["piezod.plotting"], spares=1)  # matplotlib is CPU-bound Python too
+        self._pools = (planners, checkers, self.plotters)
         self.manager = JobManager(
             self.store,
             slots,
@@ -120,8 +126,8 @@ class Daemon:
     async def start(self) -> None:
         """Store first (a database that cannot open stops the start), then emulators, links, robots, jobs."""
         self.store.open()
-        # the planners' forkserver imports numpy and scipy once, now, without holding the start
-        self._warming = asyncio.ensure_future(self.manager.planners.warm_up())
+        # the workers' forkserver imports numpy, scipy and matplotlib once, now, without holding the start
+        self._warming = asyncio.ensure_future(self._warm_up_pools())
         loop = asyncio.get_running_loop()
         for name, emulator in self.emulators.items():
             self._emulator_tasks.append(loop.create_task(emulator.run(), name=f"emulator {name}"))
@@ -131,6 +137,10 @@ class Daemon:
         for robot in self.robots.values():
             robot.start()
         await self.manager.start()
+
+    async def _warm_up_pools(self) -> None:
+        for pool in self._pools:
+            await pool.warm_up()
 
     async def close(self, timeout_s: float = 5.0) -> None:
         """Everything down in order, within about ``timeout_s``: jobs stopped and recorded, links, emulators, store."""
@@ -150,6 +160,8 @@ class Daemon:
             _, stuck = await asyncio.wait(closing, timeout=left())
             for task in stuck:  # a device that hangs is left behind: its threads do not keep the process
                 task.cancel()
+        for pool in self._pools:
+            await pool.close()
         for emulator in self.emulators.values():
             emulator.stop()
         if self._emulator_tasks:

@@ -5,11 +5,12 @@ job, plans it (in a worker process: planning 10⁵ legs takes seconds of CPU tha
 loop must not lose), turns the plan into segments lazily and streams them. Every transition
 and the progress go to the store as they happen (through ``jobs.records`` and its journal,
 which retries what the disk refuses), so a restart finds each job as it was: a job that was
-running is marked ``interrupted`` and the queue carries on.
+running is marked ``interrupted``.
 
-After an ESTOP, a board fault, or a job cut off on its board (the link lost, the board reset),
-the robot's queue is *held*: nothing more starts from wherever the robot now stands until a
-person resumes the queue (``resume_queue``); ``clear_fault`` clears the board only.
+After an ESTOP, a board fault, or a job cut off on its board (the link lost, the board reset,
+the daemon stopped or killed), the robot's queue is *held*: nothing more starts from wherever
+the robot now stands until a person resumes the queue (``resume_queue``); ``clear_fault``
+clears the board only.
 """
 
 from __future__ import annotations
@@ -177,8 +178,10 @@ class JobManager:
             recovered.append(job)
             log.info("job %d (%s): %s after a restart: %s", job.id, job.robot, job.state, job.reason)
             slot = self.slots.get(job.robot)
-            if state is JobState.INTERRUPTED and slot is not None and stale.progress.board_boot_id is not None:
-                slot.recount = _Recount(job.id, stale.progress, reason)
+            if state is JobState.INTERRUPTED and slot is not None:
+                self._hold(slot, f"job {job.id} was cut off when the daemon stopped")
+                if stale.progress.board_boot_id is not None:
+                    slot.recount = _Recount(job.id, stale.progress, reason)
         loop = asyncio.get_running_loop()
         for name, slot in self.slots.items():
             slot.worker = loop.create_task(self._work(name, slot), name=f"jobs of {name}")
@@ -541,8 +544,14 @@ class JobManager:
         """
         slot = self._slot(robot)
         if not can_take_job(slot.robot):
-            why = slot.robot.problem or ("it is estopped" if slot.robot.is_estopped else "its board is not ready")
-            raise BoardUnavailableError(f"robot {robot} cannot take a job now ({why}): clear the fault first")
+            status = slot.robot.session.status
+            if slot.robot.is_estopped or (status is not None and status.state is BoardState.FAULT):
+                raise BoardUnavailableError(
+                    f"robot {robot} is {'estopped' if slot.robot.is_estopped else 'in FAULT'}: "
+                    f"clear the fault first (`piezod clear-fault {robot}`)"
+                )
+            why = slot.robot.problem or "its board has not answered yet"
+            raise BoardUnavailableError(f"robot {robot} is not connected ({why}): its queue can run once it is")
         if slot.held is not None:
             slot.held = None
             self.journal.write(f"releasing the queue of {robot}", lambda store: store.release_queue(robot))
@@ -680,9 +689,9 @@ class JobManager:
         if self.records.get(job.id).state is not state:
             self._transition(job.id, state, result.reason)
         log.info("job %d (%s): %s: %s", job.id, robot.name, state, result.reason)
-        if result.outcome in (Outcome.ESTOPPED, Outcome.FAILED, Outcome.INTERRUPTED) and not self._closing:
-            self._hold(slot, f"job {job.id} ended {state} on the robot: {result.reason}")
-            if result.outcome is Outcome.INTERRUPTED and result.board_boot_id is not None:
+        if result.outcome in (Outcome.ESTOPPED, Outcome.FAILED, Outcome.INTERRUPTED):
+            self._hold(slot, f"job {job.id} ended {state} on the robot: {result.reason}")  # the daemon's stop too
+            if result.outcome is Outcome.INTERRUPTED and result.board_boot_id is not None and not self._closing:
                 slot.recount = _Recount(job.id, recorder.progress_of(result), result.reason)
                 self._recount(slot)  # the board may be reachable again already
 

@@ -58,8 +58,12 @@ class JobRecords:
         return page[:limit], len(joining) - (len(stored) - (len(page) - len(joining)))
 
     def queued(self, robot: str, limit: int = 20) -> list[Job]:
-        """The robot's queued jobs, oldest first, as they are now."""
-        jobs = self.overlay(self.store.queued(robot, limit=limit + len(self._changed)))
+        """The robot's queued jobs, oldest first, as they are now: with those queued again in memory (requeued
+        after a restart, say) that the store does not have as queued yet."""
+        stored = self.overlay(self.store.queued(robot, limit=limit + len(self._changed)))
+        listed = {job.id for job in stored}
+        joining = [job for job in self._changed.values() if job.id not in listed and job.robot == robot]
+        jobs = sorted((*stored, *joining), key=lambda job: (job.created_at, job.id))
         return [job for job in jobs if job.state is JobState.QUEUED][:limit]
 
     def plan(self, job_id: int) -> Plan | None:

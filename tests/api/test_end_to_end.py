@@ -184,7 +184,8 @@ def test_the_lab_over_http(lab: tuple[Server, Path, Path, Path]) -> None:
     assert "piezod_estops_total 1.0" in server.http.get("/metrics").text
     assert server.http.post("/v1/robots/stage/queue/resume").json()["queue"] == "idle"
 
-    # 4. the daemon restarted under a running job: it stops the board, the job is interrupted, the queue goes on
+    # 4. the daemon restarted under a running job: it stops the board, the job is interrupted, the queue is held
+    #    (the robot stands where the job was cut off) and runs on once a person resumes it
     running = server.http.post("/v1/jobs", json=sine(-30.0, 30.0)).json()["id"]
     queued = server.http.post("/v1/jobs", json=sine(0.0, 1.0)).json()["id"]
     wait(server, running, lambda j: j["state"] == "running" and j["progress"]["segments_done"] > 5)
@@ -194,6 +195,14 @@ def test_the_lab_over_http(lab: tuple[Server, Path, Path, Path]) -> None:
     try:
         interrupted = again.http.get(f"/v1/jobs/{running}").json()
         assert interrupted["state"] == "interrupted" and interrupted["reason"] == "the daemon was stopped"
+        robot = again.http.get("/v1/robots/stage").json()
+        assert (robot["queue"], robot["next_job"]) == ("held", queued), robot
+        assert robot["queue_reason"] == f"job {running} ended interrupted on the robot: the daemon was stopped"
+        until_connected = time.monotonic() + 10
+        while not again.http.get("/v1/robots/stage").json()["connected"]:
+            assert time.monotonic() < until_connected
+            time.sleep(0.05)
+        assert again.http.post("/v1/robots/stage/queue/resume").status_code == 200
         assert wait(again, queued, lambda j: j["state"] in FINISHED)["state"] == "completed"
     finally:
         assert again.stop() == 0

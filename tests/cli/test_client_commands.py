@@ -27,9 +27,10 @@ from typing import Any
 
 import pytest
 
-from piezod.cli import UsageError, build_parser, main
+from piezod.cli import build_parser, main
 from piezod.cli import display as client_display
 from piezod.cli import jobs as client_cli
+from piezod.cli.common import UsageError
 from piezod.cli.jobs import FINISHED_STATES, JOB_STATES, api_key_from, job_body_from_args
 from piezod.client import PiezodClient, SseDecoder, SseEvent
 from piezod.errors import ClientError

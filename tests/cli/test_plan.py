@@ -124,3 +124,13 @@ def test_the_command_line_starts_without_the_heavy_libraries() -> None:
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]"
+
+
+def test_the_piezod_script_imports_no_command_before_it_runs() -> None:
+    """Each of the daemon's worker processes runs the `piezod` script's imports again (Python < 3.13.8 does not
+    preload __main__ in a forkserver): importing piezod.cli must cost those children nothing of the commands."""
+    commands = "('piezod.cli.', 'httpx', 'asyncio')"
+    code = f"import sys, piezod.cli; print(sorted(m for m in sys.modules if m.startswith({commands})))"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from piezod.daemon import workers
 from piezod.daemon.workers import ChildPool
 from piezod.errors import OffloadError, ParameterError
 
@@ -102,3 +103,91 @@ def test_at_most_processes_tasks_run_at_once() -> None:
 
     first, second = sorted(asyncio.run(scenario()))
     assert second - first >= 0.3  # the second started only when the first had finished
+
+
+def pid() -> int:
+    return os.getpid()
+
+
+async def spares_after(pool: ChildPool, before: list[int], timeout_s: float = 10.0) -> list[int]:
+    """The pool's spares once they are not ``before`` any more (a replacement started)."""
+    deadline = time.monotonic() + timeout_s
+    while (pool.spare_pids == before or not pool.spare_pids) and time.monotonic() < deadline:
+        await asyncio.sleep(0.01)
+    return pool.spare_pids
+
+
+def test_a_spare_takes_the_next_task_and_waits_again_after_a_quick_one() -> None:
+    pool = ChildPool(2, spares=1)
+
+    async def scenario() -> tuple[list[int], list[int], list[int]]:
+        await pool.warm_up()
+        waiting = pool.spare_pids
+        ran_in = [await pool.run(pid) for _ in range(3)]
+        after = pool.spare_pids
+        await pool.close()
+        return waiting, ran_in, after
+
+    waiting, ran_in, after = asyncio.run(scenario())
+    assert len(waiting) == 1 and ran_in == waiting * 3  # started before it was asked for, and kept
+    assert after == waiting
+    with pytest.raises(ProcessLookupError):
+        os.kill(waiting[0], 0)  # closed: ended and reaped
+
+
+def test_a_child_lowered_in_priority_ends_with_its_task_and_another_waits() -> None:
+    pool = ChildPool(1, spares=1)
+
+    async def scenario() -> tuple[int, list[int]]:
+        await pool.warm_up()
+        spare = pool.spare_pids[0]
+        await pool.run(hold, 0.3, nice_after_s=0.05)
+        replaced = await spares_after(pool, [spare])
+        await pool.close()
+        return spare, replaced
+
+    spare, replaced = asyncio.run(scenario())
+    assert len(replaced) == 1 and replaced[0] != spare
+    with pytest.raises(ProcessLookupError):
+        os.kill(spare, 0)
+
+
+def test_a_child_retires_after_its_share_of_tasks(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(workers, "MAX_TASKS_PER_CHILD", 2)
+    pool = ChildPool(1, spares=1)
+
+    async def scenario() -> tuple[int, int, list[int], int]:
+        await pool.warm_up()  # the warm-up's task is the spare's first
+        spare = pool.spare_pids[0]
+        second = await pool.run(pid)
+        replaced = await spares_after(pool, [spare])
+        third = await pool.run(pid)
+        await pool.close()
+        return spare, second, replaced, third
+
+    spare, second, replaced, third = asyncio.run(scenario())
+    assert second == spare and replaced != [spare] and third == replaced[0]
+    with pytest.raises(ProcessLookupError):
+        os.kill(spare, 0)
+
+
+def test_a_spare_runs_a_task_that_is_cancelled_and_is_killed_with_it(tmp_path: Path) -> None:
+    pool = ChildPool(1, spares=1)
+    pid_file = tmp_path / "pid"
+
+    async def scenario() -> int:
+        await pool.warm_up()
+        spare = pool.spare_pids[0]
+        task = asyncio.ensure_future(pool.run(report_then_sleep, str(pid_file), on_progress=lambda _: None))
+        while not pid_file.exists() or not pid_file.read_text():
+            await asyncio.sleep(0.01)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        await pool.close()
+        return spare
+
+    spare = asyncio.run(scenario())
+    assert int(pid_file.read_text()) == spare
+    with pytest.raises(ProcessLookupError):
+        os.kill(spare, 0)

@@ -163,6 +163,7 @@ class Lab:
         self.server: Server | None = None
         self.watch: Watch | None = None
         self.estop_latencies: list[float] = []
+        self.health_latencies: list[float] = []  # GET /healthz, timed by the prober
         settings = {"api_key": KEY, **(daemon or {})}
         stage_link = f'"serial:{self.stage_alias}"' if serial else f'"slcan:{self.stage_alias}"'
         self.config.write_text(
@@ -267,8 +268,13 @@ speed_um_s = {SPEED_UM_S}
             assert prober.stdout is not None
             for line in prober.stdout:
                 told.append(line)
-                if line.startswith("sent ") and line.split()[2] == "200":
-                    sent.append(float(line.split()[1]))
+                words = line.split()
+                if len(words) != 3 or words[2] != "200":
+                    continue
+                if words[0] == "sent":
+                    sent.append(float(words[1]))
+                elif words[0] == "healthz":
+                    self.health_latencies.append(float(words[1]))
 
         reader = threading.Thread(target=read, daemon=True)
         reader.start()

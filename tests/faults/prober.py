@@ -1,9 +1,9 @@
 """The ESTOP prober of the fault suite, in a process of its own so that the test's own threads cannot delay it.
 
 ``python -m tests.faults.prober URL KEY ROBOT EVERY_S``: ESTOP the robot, print the wall-clock time
-just before the request left ("sent T"), clear its fault and resume its queue, and again every
-EVERY_S, until stdin closes. The test pairs each "sent" with the time the board printed it had
-the ESTOP.
+just before the request left ("sent T"), clear its fault and resume its queue, time a GET /healthz
+("healthz SECONDS STATUS"), and again every EVERY_S, until stdin closes. The test pairs each
+"sent" with the time the board printed it had the ESTOP.
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ def main(url: str, key: str, robot: str, every_s: float) -> None:
                     return
                 time.sleep(0.01)
             http.post(f"/v1/robots/{robot}/queue/resume")
+            began = time.monotonic()
+            status = http.get("/healthz").status_code
+            print(f"healthz {time.monotonic() - began:.6f} {status}", flush=True)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from piezod.jobs.store import JobStore
 from piezod.planning.plan import Plan
 from piezod.planning.switching_leg import plan_switching_legs
 from piezod.segments import Calibration, plan_segments
-from tests.processes import board, piezod, slcan_robot
+from tests.processes import Server, board, piezod, slcan_robot
 
 NODE = 3
 SPEED_UM_S = 5.0  # slow enough that 64 queued segments outlast the board's watchdog (0.5 s)
@@ -112,7 +112,7 @@ def test_a_job_runs_across_processes_to_the_goal(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(180)
-def test_sigkill_mid_job_then_restart_interrupts_it_and_the_queue_carries_on(tmp_path: Path) -> None:
+def test_sigkill_mid_job_then_restart_interrupts_it_holds_the_queue_and_resumes_on_request(tmp_path: Path) -> None:
     long_job, next_job = sine(-3 * math.pi, 3 * math.pi), sine(0.0, math.pi)
     log = tmp_path / "executed.csv"
     with board_at(log, start_of(long_job)) as pty:
@@ -129,12 +129,19 @@ def test_sigkill_mid_job_then_restart_interrupts_it_and_the_queue_carries_on(tmp
             daemon.wait(timeout=10)
         before_restart = until_cut_short(log)  # the board's watchdog (0.5 s) ends the segment in progress
         assert store.get(first.id).state is JobState.RUNNING  # as the killed daemon left it
-        daemon = piezod("serve", "--config", str(config), "--state-dir", str(state), "--port", "0")
+        server = Server(config, state)
         try:
             interrupted = wait_for(store, first.id, lambda j: "counted by the board" in j.reason, 30.0)
+            # the robot stands where the first job was cut off: the next one waits for a person
+            robot = server.http.get("/v1/robots/stage").json()
+            assert (robot["queue"], robot["next_job"]) == ("held", second.id), robot
+            assert robot["queue_reason"] == f"job {first.id} was cut off when the daemon stopped"
+            assert store.get(second.id).state is JobState.QUEUED
+            answer = server.http.post("/v1/robots/stage/queue/resume")
+            assert answer.status_code == 200, answer.text
             done = wait_for(store, second.id, lambda j: j.state.is_finished)
         finally:
-            stop(daemon)
+            assert server.stop() == 0, server.text
         assert interrupted.state is JobState.INTERRUPTED
         assert "the daemon stopped while the job was running" in interrupted.reason
         # the count stored last lagged behind (progress is stored five times a second); the board's is exact

@@ -203,7 +203,7 @@ async def test_a_plan_that_cannot_reach_the_goal_fails_with_the_reason(tmp_path:
             await d.manager.submit(request(curve={**SINE, "expr": "sqrt(x)", "x_start": -1.0, "x_end": 1.0}))
 
 
-async def test_a_restart_interrupts_the_running_job_and_the_queue_carries_on(tmp_path: Path) -> None:
+async def test_a_restart_interrupts_the_running_job_and_holds_its_queue(tmp_path: Path) -> None:
     store = JobStore(tmp_path / "jobs.sqlite3")
     store.open()
     was_running = store.add(request(), 1.0)
@@ -219,6 +219,13 @@ async def test_a_restart_interrupts_the_running_job_and_the_queue_carries_on(tmp
         assert interrupted.state is JobState.INTERRUPTED
         assert "80 of 218 segments executed" in interrupted.reason
         assert interrupted.progress.segments_done == 80
+        # the robot stands where the cut-off job left it: nothing starts from there until a person says so
+        view = d.manager.robot_view("a")
+        assert (view.queue, view.next_job) == ("held", was_planning.id)
+        assert view.queue_reason == f"job {was_running.id} was cut off when the daemon stopped"
+        assert d.manager.get(waiting.id).state is JobState.QUEUED
+        await d.robots["a"].wait_connected()
+        d.manager.resume_queue("a")
         for job_id in (was_planning.id, waiting.id):
             assert (await until(d, job_id, finished)).state is JobState.COMPLETED
         events = d.manager.events(was_planning.id)
@@ -248,8 +255,10 @@ async def test_stopping_the_daemon_stops_the_board_and_interrupts_the_job(tmp_pa
     assert emulator.board.state is BoardState.IDLE and not emulator.board.queue
     with JobStore(tmp_path / "jobs.sqlite3") as store:
         ended = store.get(job.id)
+        held = store.held_queues()
     assert ended.state is JobState.INTERRUPTED and ended.reason == "the daemon was stopped"
     assert ended.progress.segments_done > 3
+    assert held["a"][0] == f"job {job.id} ended interrupted on the robot: the daemon was stopped"
 
 
 async def test_cancel_while_planning_stops_the_planner(tmp_path: Path) -> None:
@@ -259,14 +268,26 @@ async def test_cancel_while_planning_stops_the_planner(tmp_path: Path) -> None:
         await until(d, job.id, lambda j: j.state is JobState.PLANNING)
         while d.manager.live[job.id].planning_fraction == 0.0:  # the planner's process reports its progress
             await asyncio.sleep(0.05)
-        assert len(multiprocessing.active_children()) >= 1
+        planners = await working_children(d)
+        assert len(planners) >= 1
         loop = asyncio.get_running_loop()
         asked = loop.time()
         await d.manager.cancel(job.id)
         done = await until(d, job.id, finished, 5.0)
         assert done.state is JobState.CANCELLED and "while planning" in done.reason
         assert loop.time() - asked < 2.0
-        assert multiprocessing.active_children() == []  # the planner's process was killed, not left to finish
+        for planner in planners:  # killed, not left to finish
+            planner.join(2.0)
+            assert not planner.is_alive()
+
+
+async def working_children(d: Daemon) -> list[multiprocessing.process.BaseProcess]:
+    """The daemon's child processes at work: not the spares that wait for a task (nor those starting)."""
+    pools = (d.manager.planners, d.manager.checkers, d.plotters)
+    for pool in pools:
+        await pool.spares_started()
+    waiting = {pid for pool in pools for pid in pool.spare_pids}
+    return [child for child in multiprocessing.active_children() if child.pid not in waiting]
 
 
 async def test_stopping_the_daemon_while_planning_requeues_the_job(tmp_path: Path) -> None:
