@@ -3,7 +3,8 @@
     .venv/bin/python examples/submit_and_follow.py            # the daemon of `./run demo`
     PIEZOD_URL=http://lab-pc:8780 PIEZOD_API_KEY=... .venv/bin/python examples/submit_and_follow.py
 
-It writes job-N.png (curve, tube, planned legs, the path executed) and job-N-trace.csv beside it.
+It writes job-N.png (curve, tube, planned legs, the path measured and estimated) and job-N-trace.csv
+(what the robot's tracker measured: t,x_um,y_um,segment) beside it.
 """
 
 from __future__ import annotations
@@ -37,9 +38,15 @@ def main() -> int:
             return 2
         job = client.wait(job["id"], on_update=show)
         print(f"\n{job['state']}: {job['reason']}")
+        quality = job["quality"]  # the verdict on what the tracker measured (None without a tracker)
+        if quality is not None:
+            print(f"in the tube: {quality['in_tube']}, max deviation {quality['max_deviation_um']:.3g} µm "
+                  f"over {quality['samples']} samples, {quality['end_error_um']:.3g} µm from the goal")  # fmt: skip
         Path(f"job-{job['id']}.png").write_bytes(client.plot_png(job["id"]))
+        trace = client.trace(job["id"])  # "tracker"/"board": measured; "estimate": dead reckoning
         Path(f"job-{job['id']}-trace.csv").write_text(client.trace_csv(job["id"]), encoding="utf-8")
-        print(f"wrote job-{job['id']}.png and job-{job['id']}-trace.csv (the path is estimated: dead reckoning)")
+        print(f"wrote job-{job['id']}.png and job-{job['id']}-trace.csv ({len(trace['samples'])} samples, "
+              f"source: {trace['source']})")  # fmt: skip
     return 0 if job["state"] == "completed" else 1
 
 

@@ -17,7 +17,9 @@
     ├── BoardError                 a driver board cannot be used as asked
     │   ├── BoardIncompatibleError another protocol major version, or another sector count
     │   ├── BoardUnavailableError  the board does not answer, or the robot is busy or estopped
-    │   └── BoardLimitError        a segment outside what the board accepts
+    │   ├── BoardLimitError        a segment outside what the board accepts
+    │   └── NotAtStartError        the robot is measured too far from where the job starts
+    ├── TrackerError               a robot's position cannot be had: no tracker, or nothing current from it
     ├── JobError                   a job cannot do what was asked
     │   ├── JobNotFoundError       no job with that id (or no robot with that name)
     │   └── JobStateError          not allowed in the job's state (cancel a completed job, ...)
@@ -114,6 +116,14 @@ class BoardUnavailableError(BoardError):
 
 class BoardLimitError(BoardError):
     """A segment lies outside the board's limits (amplitude, frequency, sector)."""
+
+
+class NotAtStartError(BoardError):
+    """The robot is measured further than its start tolerance from where the job starts."""
+
+
+class TrackerError(PiezodError):
+    """A robot's measured position is asked for and there is none: no tracker, or nothing current from it."""
 
 
 class JobError(PiezodError):

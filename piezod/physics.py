@@ -1,10 +1,11 @@
 """How a piezorobot moves while one electrode sector is excited: the one model of its motion.
 
-Sector j drives the robot along γ_j (``piezod.planning.sectors``) at a speed proportional to the
-excitation's amplitude, shaped by the plate's resonance (off-resonance frequencies move it
-slower) and normalised to the sector's speed at a reference excitation (40 V, 25 kHz); below a
-threshold amplitude it does not move. The calibration turns legs into durations with this law,
-dead reckoning integrates it, and the emulator moves by it (adding its own noise). Pure: no I/O.
+Sector j drives the robot along γ_j (``piezod.planning.sectors``: the even spread from α, or the
+directions a calibration measured) at a speed proportional to the excitation's amplitude, shaped
+by the plate's resonance (off-resonance frequencies move it slower) and normalised to the sector's
+speed at a reference excitation (40 V, 25 kHz); below a threshold amplitude it does not move. The
+calibration turns legs into durations with this law, dead reckoning integrates it, and the
+emulator moves by it (adding its own noise). Pure: no I/O.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from piezod.planning.sectors import sector_angle_deg
+from piezod.planning.sectors import normalised_deg, sector_angle_deg
 
 
 def resonance_gain(frequency_hz: float, resonance_hz: float, quality_factor: float) -> float:
@@ -35,8 +36,12 @@ class MotionLaw:
     resonance_hz: float = 25_000.0
     quality_factor: float = 8.0
     threshold_v: float = 0.0  # no motion below this amplitude
+    directions_deg: tuple[float, ...] | None = None  # one per sector, measured; None: the even spread from α
 
     def direction_deg(self, sector: int) -> float:
+        """γ_j of ``sector`` (1-based), in [0, 360)."""
+        if self.directions_deg is not None:
+            return normalised_deg(self.directions_deg[sector - 1])
         return sector_angle_deg(self.alpha_deg, self.sectors, sector)
 
     def speed_um_s(self, sector: int, amplitude_v: float, frequency_hz: float) -> float:

@@ -21,10 +21,13 @@ from piezod.errors import InputError
 from piezod.planning.curves import Curve
 from piezod.planning.plan import Plan, PlanStatus
 from piezod.planning.tube import CurveDistance
+from piezod.tracking.quality import deviations
 
 PLOT_FORMATS = (".png", ".svg", ".pdf")
 #: a plan this much wider than high (or higher than wide) is drawn not to scale
 EQUAL_ASPECT_UP_TO = 8.0
+#: measured positions: amber, solid with dots (the estimate is purple and dashed)
+MEASURED_COLOUR = "#e69f00"
 #: points of an executed path drawn at most (the deviation panel measures all of them)
 MAX_DRAWN_POINTS = 20_000
 _SECTOR_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
@@ -71,8 +74,11 @@ def draw_plan(
     executed: np.ndarray | None = None,
     executed_label: str = "executed",
     legend_at: Literal["best", "lower left"] = "best",
+    measured: np.ndarray | None = None,
+    measured_label: str = "measured",
 ) -> None:
-    """Draw one plan on ``ax``: curve, tube, legs by sector, start and goal, and the path executed if given."""
+    """Draw one plan on ``ax``: curve, tube, legs by sector, start and goal, the path executed (estimated) and the
+    positions measured if given, each in a style of its own."""
     epsilon = plan.settings.epsilon
     centre, upper, lower = tube_lines(curve, epsilon)
     outline = tube_outline(curve, epsilon)
@@ -97,6 +103,8 @@ def draw_plan(
         marker = "." if len(shown) <= 2000 else ""
         ax.plot(shown[:, 0], shown[:, 1], color="#4b0082", linewidth=0.8, linestyle=(0, (2, 2)),
                 marker=marker, markersize=2.5, label=executed_label)  # fmt: skip
+    if measured is not None and len(measured):
+        _draw_measured(ax, measured, measured_label)
     if plan.start_point is not None:
         ax.plot(*plan.start_point, marker="o", color="#2ca02c", markersize=6, linestyle="none", label="start")
     goal = centre[-1]
@@ -118,6 +126,15 @@ def draw_plan(
         planned = f"planned: {plan.status} after {plan.switching_points} legs, {tolerance}"
     ax.set_title(f"{heading}\n{planned}", fontsize=9)
     ax.legend(fontsize=6, loc=legend_at)
+
+
+def _draw_measured(ax: Axes, measured: np.ndarray, label: str) -> None:
+    """Measured positions: orange, solid and thin, a dot at each sample (while they can be told apart)."""
+    shown = measured[:: max(1, len(measured) // MAX_DRAWN_POINTS)]
+    marker = "o" if len(shown) <= 2000 else ""
+    ax.plot(shown[:, 0], shown[:, 1], color=MEASURED_COLOUR, linewidth=0.6, alpha=0.5)  # the order, faintly
+    ax.plot(shown[:, 0], shown[:, 1], color=MEASURED_COLOUR, linestyle="none", marker=marker or ",", markersize=3,
+            markeredgewidth=0, label=label)  # fmt: skip
 
 
 def _figure(width_in: float, height_in: float) -> Figure:
@@ -154,6 +171,9 @@ def plan_png(
     unit: str = "",
     executed: np.ndarray | None = None,
     executed_label: str = "executed (estimated)",
+    measured: np.ndarray | None = None,
+    measured_label: str = "measured",
+    noise_um: float | None = None,
     dpi: int = 110,
 ) -> bytes:
     """A job's picture as PNG bytes: the plan with ``title`` (the job and its state) above it, an inset of its
@@ -162,7 +182,10 @@ def plan_png(
     It takes the curve's factory (``JobRequest.build_curve``), not the curve, because it runs in
     worker processes (``piezod.daemon.workers``) and a parsed expression does not pickle.
     """
-    figure = job_figure(build_curve(), plan, title=title, unit=unit, executed=executed, executed_label=executed_label)
+    figure = job_figure(
+        build_curve(), plan, title=title, unit=unit, executed=executed, executed_label=executed_label,
+        measured=measured, measured_label=measured_label, noise_um=noise_um,
+    )  # fmt: skip
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=dpi)
     return buffer.getvalue()
@@ -176,12 +199,17 @@ def job_figure(
     unit: str = "",
     executed: np.ndarray | None = None,
     executed_label: str = "executed (estimated)",
+    measured: np.ndarray | None = None,
+    measured_label: str = "measured",
+    noise_um: float | None = None,
 ) -> Figure:
-    """``plan_png``'s figure: the plan and its worst stretch above, the deviation along the curve below."""
+    """``plan_png``'s figure: the plan and its worst stretch above, the deviation along the curve below (of the
+    planned legs, the estimate and, sample by sample, the measured positions)."""
     figure = _figure(8, 9.5)
     grid = figure.add_gridspec(2, 1, height_ratios=(2.2, 1))
     top, bottom = figure.add_subplot(grid[0]), figure.add_subplot(grid[1])
-    draw_plan(top, curve, plan, unit=unit, executed=executed, executed_label=executed_label, legend_at="lower left")
+    draw_plan(top, curve, plan, unit=unit, executed=executed, executed_label=executed_label, legend_at="lower left",
+              measured=measured, measured_label=measured_label)  # fmt: skip
     top.set_title(f"{title}\n{top.get_title()}", fontsize=9)
     epsilon = plan.settings.epsilon
     planned = deviation_profile(curve, plan.path(), epsilon)
@@ -191,9 +219,27 @@ def job_figure(
         done = deviation_profile(curve, executed, epsilon)
         bottom.plot(*done.envelope(), color="#4b0082", linewidth=0.9, label=executed_label)
         worst = done if done.worst_um > planned.worst_um else planned
+    if measured is not None and len(measured):
+        seen = sample_profile(curve, measured, epsilon)
+        order = np.argsort(seen.arc_um, kind="stable")
+        bottom.plot(
+            seen.arc_um[order],
+            seen.distance_um[order],
+            color=MEASURED_COLOUR,
+            linestyle="none",
+            marker="o" if len(order) <= 5000 else ",",
+            markersize=2.5,
+            markeredgewidth=0,
+            label=measured_label,
+        )  # fmt: skip  (samples: no line between them)
+        worst = seen  # what the robot did is what the close look is for
     bottom.axhline(epsilon, color="#d62728", linewidth=0.8, linestyle="--", label=f"ε = {epsilon:g} {unit}".rstrip())
+    if measured is not None and noise_um:
+        bottom.axhline(epsilon + 3 * noise_um, color="#d62728", linewidth=0.6, linestyle=":",
+                       label=f"ε + 3σ of the tracker = {epsilon + 3 * noise_um:.3g} {unit}".rstrip())  # fmt: skip
     bottom.set_xlim(0, max(planned.curve_length_um, 1e-12))
-    bottom.set_ylim(0, max(epsilon, worst.worst_um) * 1.15)
+    shown_up_to = epsilon + 3 * noise_um if measured is not None and noise_um else epsilon
+    bottom.set_ylim(0, max(shown_up_to, worst.worst_um) * 1.15)
     suffix = f" [{unit}]" if unit else ""
     bottom.set_xlabel(f"along the curve{suffix}")
     bottom.set_ylabel(f"distance from the curve{suffix}")
@@ -201,7 +247,7 @@ def job_figure(
     bottom.legend(fontsize=7, loc="upper right")
     where = f"worst {worst.worst_um:.4g} {unit} at {worst.worst_arc_um:.4g} {unit} along the curve"
     bottom.set_title(f"deviation from the curve: {where}", fontsize=9)
-    _inset_of_worst(top, curve, plan, executed, worst, unit)
+    _inset_of_worst(top, curve, plan, executed, worst, unit, measured)
     return figure
 
 
@@ -263,8 +309,23 @@ def deviation_profile(
     return DeviationProfile(along, distance, samples, float(arc[-1]))
 
 
+def sample_profile(curve: Curve, points_um: np.ndarray, epsilon: float) -> DeviationProfile:
+    """Each measured sample's distance from the curve (the samples as they are: no line between them)."""
+    found = deviations(curve, epsilon, points_um)
+    q = np.linspace(curve.q_start, curve.q_end, 20_001)
+    x, y, *_ = curve.evaluate(q)
+    length = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+    return DeviationProfile(found.arc_um, found.distance_um, np.asarray(points_um).reshape(-1, 2), length)
+
+
 def _inset_of_worst(
-    ax: Axes, curve: Curve, plan: Plan, executed: np.ndarray | None, worst: DeviationProfile, unit: str
+    ax: Axes,
+    curve: Curve,
+    plan: Plan,
+    executed: np.ndarray | None,
+    worst: DeviationProfile,
+    unit: str,
+    measured: np.ndarray | None = None,
 ) -> None:
     """A close look at the worst stretch: ±6 ε around its point, with a tube drawn finely there."""
     epsilon = plan.settings.epsilon
@@ -287,6 +348,10 @@ def _inset_of_worst(
             inset.plot(xs, ys, color=_SECTOR_COLOURS[(j - 1) % len(_SECTOR_COLOURS)], linewidth=1.2)
     if executed is not None and len(executed) > 1:
         inset.plot(executed[:, 0], executed[:, 1], color="#4b0082", linewidth=0.8, linestyle=(0, (2, 2)))
+    if measured is not None and len(measured):
+        near = np.all(np.abs(measured - (cx, cy)) <= 1.5 * half, axis=1)
+        inset.plot(measured[near, 0], measured[near, 1], color=MEASURED_COLOUR, linewidth=0.6, marker="o",
+                   markersize=1.8, markeredgewidth=0)  # fmt: skip
     inset.plot([cx], [cy], marker="x", color="#d62728", markersize=6)
     inset.set_xlim(cx - half, cx + half)
     inset.set_ylim(cy - half, cy + half)

@@ -17,7 +17,7 @@ from firmware_protocol import MAX_AMPLITUDE_V, MAX_FREQUENCY_HZ, MAX_SEGMENT_DUR
 from piezod.errors import ParameterError
 from piezod.physics import MotionLaw
 from piezod.planning.plan import Plan
-from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
+from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS, check_directions_deg, sector_angles_deg
 from piezod.validation import finite_number
 
 
@@ -29,7 +29,8 @@ class Calibration:
     is ``amplitude_v`` at ``frequency_hz``; speed scales in proportion to the amplitude
     and with the plate's resonance (centre ``resonance_hz``, quality factor
     ``quality_factor``) relative to the reference frequency: ``piezod.physics``, the law the
-    emulator moves by.
+    emulator moves by. ``direction_deg`` holds where each sector was measured to point; without
+    it sector j points at α + (360°/m)(j − 1), and with it ``alpha_deg`` moves nothing.
     """
 
     sectors: int = 3
@@ -44,6 +45,7 @@ class Calibration:
     min_duration_us: int = 1
     max_duration_us: int = MAX_SEGMENT_DURATION_US
     dead_time_us: int = 0  # the board's switching time between segments (time only, no motion)
+    direction_deg: tuple[float, ...] | None = None  # one per sector, calibrated; None: the even spread from α
     speeds: tuple[float, ...] = field(init=False, repr=False)
     law: MotionLaw = field(init=False, repr=False, compare=False)
 
@@ -89,19 +91,24 @@ class Calibration:
             )
         if self.dead_time_us < 0:
             raise ParameterError("dead_time_us must be ≥ 0", field="dead_time_us")
+        directions = None if self.direction_deg is None else check_directions_deg(self.direction_deg, self.sectors)
+        object.__setattr__(self, "direction_deg", directions)
         object.__setattr__(self, "speeds", speeds)
         object.__setattr__(self, "frequency_hz", int(frequency))
         object.__setattr__(self, "amplitude_v", round(amplitude, 1))
         law = MotionLaw(self.sectors, self.alpha_deg, speeds, self.reference_amplitude_v,
-                        self.reference_frequency_hz, self.resonance_hz, self.quality_factor)  # fmt: skip
+                        self.reference_frequency_hz, self.resonance_hz, self.quality_factor,
+                        directions_deg=directions)  # fmt: skip
         object.__setattr__(self, "law", law)
 
     def speed(self, sector: int) -> float:
         """µm/s of ``sector`` at the excitation used."""
         return self.law.speed_um_s(sector, self.amplitude_v, self.frequency_hz)
 
-    def direction_deg(self, sector: int) -> float:
-        return self.law.direction_deg(sector)
+    @property
+    def directions_deg(self) -> tuple[float, ...]:
+        """γ_1 … γ_m in [0, 360): as calibrated, or the even spread from α."""
+        return sector_angles_deg(self.alpha_deg, self.sectors, self.direction_deg)
 
 
 @dataclass(frozen=True)
@@ -133,19 +140,32 @@ class SegmentSummary:
 
 
 def check_plan_fits(plan: Plan, calibration: Calibration) -> None:
-    """The plan must be made for this robot: the same sectors and angles."""
+    """The plan must be made for this robot: the same sectors, each pointing the same way (to 1e-9°)."""
     s = plan.settings
     if s.sectors != calibration.sectors:
         raise ParameterError(
             f"the plan has {s.sectors} sectors but the robot has {calibration.sectors}", field="sectors"
         )
-    if not math.isclose((s.alpha_deg - calibration.alpha_deg) % 360.0, 0.0, abs_tol=1e-9) and not math.isclose(
-        (s.alpha_deg - calibration.alpha_deg) % 360.0, 360.0, abs_tol=1e-9
-    ):
-        raise ParameterError(
-            f"the plan was made for α = {s.alpha_deg:g}° but the robot's sector 1 is at {calibration.alpha_deg:g}°",
-            field="alpha_deg",
-        )
+    if s.directions_deg is None and calibration.direction_deg is None:
+        if not _same_angle(s.alpha_deg, calibration.alpha_deg):
+            raise ParameterError(
+                f"the plan was made for α = {s.alpha_deg:g}° but the robot's sector 1 is at {calibration.alpha_deg:g}°",
+                field="alpha_deg",
+            )
+        return
+    source = "its calibration" if calibration.direction_deg is not None else f"from α = {calibration.alpha_deg:g}°"
+    for j, (planned, actual) in enumerate(zip(s.sector_angles_deg(), calibration.directions_deg, strict=True), 1):
+        if not _same_angle(planned, actual):
+            raise ParameterError(
+                f"the plan was made for sector {j} at {planned:g}° but the robot's sector {j} points at "
+                f"{actual:g}° ({source}): plan it again",
+                field="directions_deg",
+            )
+
+
+def _same_angle(a_deg: float, b_deg: float) -> bool:
+    difference = (a_deg - b_deg) % 360.0
+    return min(difference, 360.0 - difference) <= 1e-9
 
 
 def leg_segments(

@@ -41,9 +41,9 @@ def test_the_python_client_example_submits_follows_and_fetches(tmp_path: Path) -
             cwd=tmp_path, env=env,
         )  # fmt: skip
         assert done.returncode == 0, done.stdout + done.stderr
-        assert "completed: all " in done.stdout
+        assert "completed: all " in done.stdout and "in the tube: " in done.stdout
         assert (tmp_path / "job-1.png").read_bytes().startswith(b"\x89PNG")
         trace = (tmp_path / "job-1-trace.csv").read_text(encoding="utf-8").splitlines()
-        assert trace[0] == "x_um,y_um" and len(trace) > 10
+        assert trace[0] == "t,x_um,y_um,segment" and len(trace) > 2 and "source: tracker" in done.stdout
     finally:
         assert server.stop() == 0

@@ -19,7 +19,8 @@ def test_speed_scales_with_amplitude_and_falls_off_resonance() -> None:
     assert Calibration(speed_um_s=(100.0,), amplitude_v=20.0).speed(1) == pytest.approx(50.0)
     detuned = Calibration(speed_um_s=(100.0,), frequency_hz=23_000)
     assert 0 < detuned.speed(1) < 100.0
-    assert Calibration(sectors=4, alpha_deg=10.0).direction_deg(3) == pytest.approx(190.0)
+    assert Calibration(sectors=4, alpha_deg=10.0).directions_deg[2] == pytest.approx(190.0)
+    assert Calibration(sectors=4, alpha_deg=10.0).law.direction_deg(3) == pytest.approx(190.0)
 
 
 def test_one_segment_per_leg_with_rounding_carried_per_sector() -> None:
@@ -84,8 +85,49 @@ def test_plan_segments_checks_the_plan_was_made_for_this_robot() -> None:
         ({"quality_factor": -1.0}, "quality_factor must be > 0"),
         ({"min_duration_us": 0}, "min_duration_us"),
         ({"dead_time_us": -1}, "dead_time_us"),
+        ({"direction_deg": (0.0, 10.0, 20.0)}, "one half-plane"),
+        ({"direction_deg": (0.0, 120.0)}, "2 directions given for 3 sectors"),
+        ({"direction_deg": (0.0, math.nan, 240.0)}, "sector 2's direction must be finite"),
     ],
 )
 def test_bad_calibrations_are_named(options: dict[str, object], message: str) -> None:
     with pytest.raises(ParameterError, match=message):
         Calibration(**options)  # type: ignore[arg-type]
+
+
+CALIBRATED = (0.0, 123.6, 237.2)
+
+
+def test_a_calibration_with_directions_moves_along_them() -> None:
+    calibration = Calibration(direction_deg=[0.0, 123.6, -122.8], speed_um_s=(100.0,))  # a list, as TOML gives it
+    assert calibration.direction_deg == (0.0, 123.6, -122.8)
+    assert calibration.law.directions_deg == (0.0, 123.6, -122.8)
+    assert calibration.directions_deg == pytest.approx(CALIBRATED)
+    assert [calibration.law.direction_deg(j) for j in (1, 2, 3)] == pytest.approx(CALIBRATED)
+    assert Calibration().direction_deg is None and Calibration().directions_deg == (0.0, 120.0, 240.0)
+    # dead reckoning follows the calibrated direction: 10 µm on sector 2
+    summary = summarise(leg_segments([2], [10.0], calibration), calibration, (0.0, 0.0))
+    angle = math.radians(123.6)
+    assert summary.end_um == pytest.approx((10 * math.cos(angle), 10 * math.sin(angle)))
+
+
+def test_plan_fits_only_the_directions_it_was_made_for() -> None:
+    curve = FunctionCurve("sin(x)", 0.0, math.pi)
+    robot = Calibration(direction_deg=CALIBRATED)
+    made_for_robot = plan_switching_legs(curve, epsilon=0.1, alpha_deg=0.0, directions_deg=robot.direction_deg)
+    assert {s.leg for s in plan_segments(made_for_robot, robot)} == set(range(1, made_for_robot.switching_points + 1))
+    # the same directions a turn further on, or from α when they are the even spread, are the same robot
+    plan_segments(made_for_robot, Calibration(direction_deg=(360.0, 123.6 - 360.0, 237.2)))
+    even = plan_switching_legs(curve, epsilon=0.1, alpha_deg=0.0)
+    plan_segments(even, Calibration(direction_deg=(0.0, 120.0, 240.0)))
+    message = "made for sector 2 at 120° but the robot's sector 2 points at 123.6°"
+    with pytest.raises(ParameterError, match=message) as e:
+        plan_segments(even, robot)
+    assert "(its calibration): plan it again" in str(e.value)
+    assert e.value.field == "directions_deg"
+    with pytest.raises(ParameterError, match=r"sector 2 at 123\.6° but the robot's sector 2 points at 120° \(from α"):
+        plan_segments(made_for_robot, Calibration())
+    with pytest.raises(ParameterError, match="sector 3 at 237.2° but the robot's sector 3 points at 237.3°"):
+        plan_segments(made_for_robot, Calibration(direction_deg=(0.0, 123.6, 237.3)))
+    with pytest.raises(ParameterError, match="3 sectors but the robot has 4"):
+        plan_segments(made_for_robot, Calibration(sectors=4, direction_deg=(0.0, 90.0, 180.0, 270.0)))

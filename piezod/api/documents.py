@@ -63,18 +63,26 @@ def leg_rows(plan: Plan) -> Callable[[int, int], list[dict[str, Any]]]:
     return rows
 
 
-def point_rows(points: NDArray[np.float64]) -> Callable[[int, int], list[list[float]]]:
-    def rows(start: int, stop: int) -> list[list[float]]:
-        return points[start:stop].tolist()  # type: ignore[no-any-return]
+def sample_rows(samples: NDArray[np.float64]) -> Callable[[int, int], list[list[float | None]]]:
+    """Rows of t, x, y, segment; JSON has no NaN: an unknown time (an estimate's) is null, a segment an integer."""
+
+    def rows(start: int, stop: int) -> list[list[float | None]]:
+        return [
+            [None if t != t else t, x, y, int(segment)]  # t != t: NaN
+            for t, x, y, segment in samples[start:stop].tolist()
+        ]
 
     return rows
 
 
-async def csv_points(pacer: Pacer, points: NDArray[np.float64], header: str) -> AsyncIterator[bytes]:
-    yield (header + "\n").encode()
-    for start in range(0, len(points), CHUNK * 5):
+async def csv_samples(pacer: Pacer, samples: NDArray[np.float64]) -> AsyncIterator[bytes]:
+    """t,x_um,y_um,segment per line; an unknown time (an estimate's) is empty."""
+    yield b"t,x_um,y_um,segment\n"
+    for start in range(0, len(samples), CHUNK * 5):
 
-        def make(part: NDArray[np.float64] = points[start : start + CHUNK * 5]) -> bytes:
-            return "".join(f"{x!r},{y!r}\n" for x, y in part.tolist()).encode()
+        def make(part: NDArray[np.float64] = samples[start : start + CHUNK * 5]) -> bytes:
+            return "".join(
+                f"{'' if t != t else repr(t)},{x!r},{y!r},{int(segment)}\n" for t, x, y, segment in part.tolist()
+            ).encode()
 
         yield await pacer.step(make)

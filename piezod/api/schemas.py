@@ -25,8 +25,28 @@ class ProgressOut(BaseModel):
     segments_acked: int = Field(description="in the board's queue or executed")
     segments_done: int = Field(description="executed to their end")
     leg: int = Field(description="the leg of the last segment executed")
-    position_um: list[float] | None = Field(description="the robot's estimated position")
+    estimated_position_um: list[float] | None = Field(
+        description="where the robot should be: dead reckoning from the segments the board executed (not measured)"
+    )
     planning_fraction: float | None = Field(description="while planning: the part of the curve covered")
+
+
+class QualityOut(BaseModel):
+    """The verdict on a job: its measured samples against its curve, as the planner's tube check measures."""
+
+    source: Literal["tracker", "board"] = Field(description="what measured the robot")
+    samples: int
+    epsilon_um: float
+    noise_um: float = Field(description="the tracker's 1-σ noise, as configured")
+    max_deviation_um: float = Field(description="the largest distance of a sample from the curve")
+    rms_deviation_um: float
+    fraction_in_tube: float = Field(description="of the samples, within ε + 3σ of the curve")
+    end_error_um: float = Field(description="the last sample to the curve's end (the goal)")
+    plan_end_error_um: float | None = Field(
+        description="the last sample to where the plan ends (its last leg may end up to ε from the goal)"
+    )
+    in_tube: bool = Field(description="max_deviation_um ≤ ε + 3·noise_um")
+    worst_t: float = Field(description="when the worst sample was exposed (Unix s)")
 
 
 class TimingsOut(BaseModel):
@@ -39,7 +59,7 @@ class TimingsOut(BaseModel):
 
 
 class CurveBriefOut(BaseModel):
-    kind: Literal["function", "parametric", "polyline"]
+    kind: Literal["function", "parametric", "polyline", "calibration"]
     description: str = Field(description="one line, with its units: 'y = sin(x), x from -3.14 to 3.14 µm'")
 
 
@@ -56,6 +76,7 @@ class JobSummaryOut(BaseModel):
     progress: ProgressOut
     timings: TimingsOut
     plan: dict[str, Any] | None = Field(description="the plan's summary once planned")
+    quality: QualityOut | None = Field(description="the verdict on the measured path, once the job ran with a tracker")
 
 
 class JobOut(JobSummaryOut):
@@ -87,6 +108,7 @@ class PlanOut(BaseModel):
     epsilon_um: float
     alpha_deg: float
     sectors: int
+    sector_angles_deg: list[float] = Field(description="where each sector points: from α, or as calibrated")
     length_um: float
     segments: int | None
     estimated_duration_s: float | None
@@ -98,14 +120,61 @@ class PlanOut(BaseModel):
 
 
 class TraceOut(BaseModel):
-    """The path a job's robot followed, as far as it got."""
+    """The path a job's robot followed, as far as it got: measured where it was, else estimated."""
 
     job: int
-    source: Literal["estimated", "measured"] = Field(
-        description="estimated: dead reckoning from the segments the board executed; measured: from a tracker"
+    source: Literal["tracker", "board", "estimate"] = Field(
+        description="tracker or board: measured while the job ran; estimate: dead reckoning from the segments the "
+        "board executed (no tracker), which is not a measurement"
     )
     unit: str
-    points_um: list[list[float]] = Field(description="[x, y] in order: the start, then the end of every segment")
+    samples: list[list[float | None]] = Field(
+        description="[t, x_um, y_um, segment] in order: t the exposure time (Unix s; null for an estimate), segment "
+        "the one in progress (0 before the first; for an estimate, the segments executed)"
+    )
+    quality: QualityOut | None
+
+
+class MeasuredPositionOut(BaseModel):
+    x_um: float
+    y_um: float
+    t: float = Field(description="the exposure time, Unix s")
+    age_ms: float = Field(description="how long ago it was exposed")
+    stale: bool = Field(description="older than the tracker's timeout_ms")
+    source: str = Field(description="the tracker it came from")
+
+
+class EstimatedPositionOut(BaseModel):
+    x_um: float
+    y_um: float
+
+
+class PositionOut(BaseModel):
+    """Where the robot is, in its job frame, with where each number came from."""
+
+    measured: MeasuredPositionOut | None = Field(description="the tracker's latest measurement (null: none yet)")
+    estimated: EstimatedPositionOut = Field(description="dead reckoning from the segments the board executed")
+
+
+class FrameOut(BaseModel):
+    rotation_deg: float
+    scale: float
+    offset_um: list[float]
+    origin_um: list[float] = Field(description="the job frame's origin, set by POST /v1/robots/{name}/zero")
+
+
+class TrackerOut(BaseModel):
+    source: str
+    connected: bool
+    problem: str
+    stale: bool
+    samples_received: int
+    bad_lines: dict[str, int] = Field(description="lines refused, by why: not_json, missing, not_finite, ...")
+    reconnects: int
+    noise_um: float
+    latency_ms: float
+    timeout_ms: float
+    frame: FrameOut
 
 
 class LinkStatsOut(BaseModel):
@@ -123,12 +192,18 @@ class LinkStatsOut(BaseModel):
 
 
 class CalibrationOut(BaseModel):
-    """How the robot moves, as the daemon plans its segments (``[robot.calibration]`` of the configuration)."""
+    """How the robot moves, as the daemon plans its segments: the configuration's ``[robot.calibration]``, or the
+    measured calibration in force (its directions and speeds; the rest is the configuration's)."""
 
+    source: Literal["configuration", "measured"] = Field(description="where the directions and speeds come from")
+    measured_at: float | None = Field(description="when the calibration in force was measured (Unix s)")
+    measured_by_job: int | None = Field(description="the calibration job that measured it")
     sectors: int = Field(description="electrode sectors m")
-    alpha_deg: float = Field(description="direction of sector 1; sector j points at α + 360°/m·(j−1)")
-    sector_angles_deg: list[float]
+    alpha_deg: float = Field(description="direction of sector 1 unless measured; sector j at α + 360°/m·(j−1)")
+    sector_angles_deg: list[float] = Field(description="where each sector points (measured, or from α)")
+    direction_sigma_deg: list[float] | None = Field(description="the measured directions' standard uncertainties")
     speed_um_s: list[float] = Field(description="each sector's speed at the reference excitation")
+    speed_sigma_um_s: list[float] | None = Field(description="the measured speeds' standard uncertainties")
     reference_amplitude_v: float
     reference_frequency_hz: float
     amplitude_v: float = Field(description="the excitation jobs use unless they say otherwise")
@@ -139,6 +214,21 @@ class CalibrationOut(BaseModel):
     min_duration_us: int
     max_duration_us: int
     dead_time_us: int
+
+
+class StoredCalibrationOut(BaseModel):
+    id: int
+    at: float = Field(description="when it was measured (Unix s)")
+    job: int | None = Field(description="the calibration job that measured it")
+    active: bool = Field(description="in force now")
+    directions_deg: list[float]
+    speeds_um_s: list[float] = Field(description="at the reference excitation")
+    fit: dict[str, Any] = Field(description="per sector: direction, speed, their uncertainties; residuals, closure")
+
+
+class CalibrationListOut(BaseModel):
+    robot: str
+    calibrations: list[StoredCalibrationOut] = Field(description="newest first")
 
 
 class RobotOut(BaseModel):
@@ -155,8 +245,8 @@ class RobotOut(BaseModel):
     firmware: str | None
     acked_seq: int | None
     done_seq: int | None
-    position_um: list[float] = Field(description="estimated: dead reckoning from the board's executed count")
-    board_position_um: list[float] | None = Field(description="as the board reports it, if it can tell")
+    position: PositionOut
+    tracker: TrackerOut | None = Field(description="the robot's position source, if it has one")
     busy: bool
     estopped: bool
     emulated: bool

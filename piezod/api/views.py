@@ -12,18 +12,26 @@ from typing import Any
 
 from piezod.api.documents import json_with_array, leg_rows
 from piezod.api.schemas import (
+    CalibrationListOut,
     CalibrationOut,
+    EstimatedPositionOut,
+    FrameOut,
     LinkStatsOut,
+    MeasuredPositionOut,
     PlanOut,
+    PositionOut,
     RobotOut,
+    StoredCalibrationOut,
+    TrackerOut,
 )
 from piezod.daemon.pacing import Pacer
 from piezod.errors import JobError
 from piezod.jobs.states import JobState
+from piezod.jobs.store import StoredCalibration
 from piezod.jobs.views import JobView, RobotView
 from piezod.planning.plan import Plan
-from piezod.planning.sectors import sector_angles_deg
 from piezod.segments import Calibration
+from piezod.tracking.tracker import Tracker
 
 
 def job_summary(view: JobView, *, full_plan: bool = False) -> dict[str, Any]:
@@ -55,7 +63,7 @@ def job_summary(view: JobView, *, full_plan: bool = False) -> dict[str, Any]:
             "segments_acked": acked,
             "segments_done": done,
             "leg": leg,
-            "position_um": list(position) if position is not None else None,
+            "estimated_position_um": list(position) if position is not None else None,
             "planning_fraction": view.planning_fraction,
         },
         "timings": {
@@ -67,6 +75,7 @@ def job_summary(view: JobView, *, full_plan: bool = False) -> dict[str, Any]:
             "running_s": end - view.started_at if view.started_at is not None else None,
         },
         "plan": plan,
+        "quality": job.quality,
     }
 
 
@@ -98,8 +107,8 @@ def robot_out(view: RobotView) -> RobotOut:
         firmware=f"{info.firmware_major}.{info.firmware_minor}.{info.firmware_patch}" if info else None,
         acked_seq=s.acked_seq,
         done_seq=s.done_seq,
-        position_um=list(robot.position_um),
-        board_position_um=list(robot.board_position_um) if robot.board_position_um else None,
+        position=position_out(view),
+        tracker=tracker_out(view.tracker) if view.tracker is not None else None,
         busy=robot.busy,
         estopped=robot.is_estopped,
         emulated=view.emulated,
@@ -107,7 +116,7 @@ def robot_out(view: RobotView) -> RobotOut:
         queue=view.queue,
         queue_reason=view.queue_reason,
         next_job=view.next_job,
-        calibration=calibration_out(robot.calibration),
+        calibration=calibration_out(robot.calibration, view.measured_calibration),
         link_stats=LinkStatsOut(
             frames_sent=link.frames_sent,
             frames_received=link.frames_received,
@@ -124,12 +133,50 @@ def robot_out(view: RobotView) -> RobotOut:
     )
 
 
-def calibration_out(c: Calibration) -> CalibrationOut:
+def position_out(view: RobotView) -> PositionOut:
+    estimated = EstimatedPositionOut(x_um=view.robot.position_um[0], y_um=view.robot.position_um[1])
+    tracker = view.tracker
+    if tracker is None or tracker.latest is None:
+        return PositionOut(measured=None, estimated=estimated)
+    latest, age_s = tracker.latest, tracker.age_s() or 0.0
+    measured = MeasuredPositionOut(
+        x_um=latest.x_um, y_um=latest.y_um, t=latest.t, age_ms=age_s * 1e3, stale=tracker.stale, source=tracker.source
+    )
+    return PositionOut(measured=measured, estimated=estimated)
+
+
+def tracker_out(tracker: Tracker) -> TrackerOut:
+    s, frame = tracker.settings, tracker.frame
+    return TrackerOut(
+        source=tracker.source,
+        connected=tracker.connected,
+        problem=tracker.problem,
+        stale=tracker.stale,
+        samples_received=tracker.received,
+        bad_lines=dict(tracker.bad_lines),
+        reconnects=tracker.reconnects,
+        noise_um=s.noise_um,
+        latency_ms=s.latency_s * 1e3,
+        timeout_ms=s.timeout_s * 1e3,
+        frame=FrameOut(
+            rotation_deg=frame.rotation_deg, scale=frame.scale, offset_um=list(frame.offset_um),
+            origin_um=list(frame.origin_um),
+        ),
+    )  # fmt: skip
+
+
+def calibration_out(c: Calibration, measured: StoredCalibration | None = None) -> CalibrationOut:
+    sectors_fit = measured.document.get("fit", {}).get("sectors", []) if measured is not None else []
     return CalibrationOut(
+        source="measured" if measured is not None else "configuration",
+        measured_at=measured.at if measured is not None else None,
+        measured_by_job=measured.job_id if measured is not None else None,
         sectors=c.sectors,
         alpha_deg=c.alpha_deg,
-        sector_angles_deg=list(sector_angles_deg(c.alpha_deg, c.sectors)),
+        sector_angles_deg=list(c.directions_deg),
+        direction_sigma_deg=[f["direction_sigma_deg"] for f in sectors_fit] or None,
         speed_um_s=list(c.speeds),
+        speed_sigma_um_s=[f["speed_sigma_um_s"] for f in sectors_fit] or None,
         reference_amplitude_v=c.reference_amplitude_v,
         reference_frequency_hz=c.reference_frequency_hz,
         amplitude_v=c.amplitude_v,
@@ -154,6 +201,7 @@ def plan_out(plan: Plan, summary: dict[str, Any]) -> PlanOut:
         epsilon_um=s.epsilon,
         alpha_deg=s.alpha_deg,
         sectors=s.sectors,
+        sector_angles_deg=list(s.sector_angles_deg()),
         length_um=plan.total_length,
         segments=summary.get("segments"),
         estimated_duration_s=summary.get("duration_s"),
@@ -169,3 +217,21 @@ def plan_document(plan: Plan, summary: dict[str, Any], pacer: Pacer) -> AsyncIte
     """PlanOut with its legs, as JSON written a chunk of legs at a time (a plan may have 10⁵ legs and more)."""
     head = plan_out(plan, summary).model_dump(mode="json", exclude={"legs"})
     return json_with_array(pacer, head, "legs", plan.switching_points, leg_rows(plan))
+
+
+def calibrations_out(robot: str, stored: list[StoredCalibration]) -> CalibrationListOut:
+    return CalibrationListOut(
+        robot=robot,
+        calibrations=[
+            StoredCalibrationOut(
+                id=c.id,
+                at=c.at,
+                job=c.job_id,
+                active=c.active,
+                directions_deg=c.document["directions_deg"],
+                speeds_um_s=c.document["speeds_um_s"],
+                fit=c.document.get("fit", {}),
+            )
+            for c in stored
+        ],
+    )

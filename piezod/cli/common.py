@@ -85,8 +85,9 @@ def read_points(path: str) -> list[list[float]]:
     return points
 
 
-def start_from_arg(text: str) -> str | tuple[float, float]:
-    if text in ("lower", "upper", "curve"):
+def start_from_arg(text: str, *, here: bool = False) -> str | tuple[float, float]:
+    """``--start``: lower, upper, curve, X,Y; and, with ``here``, here (where the daemon's robot is)."""
+    if text in ("lower", "upper", "curve") or (here and text == "here"):
         return text
     parts = text.split(",")
     try:
@@ -94,4 +95,5 @@ def start_from_arg(text: str) -> str | tuple[float, float]:
             return float(parts[0]), float(parts[1])
     except ValueError:
         pass
-    raise UsageError(f"--start must be lower, upper, curve or X,Y, not {text!r}", field="start")
+    choices = "lower, upper, curve, here" if here else "lower, upper, curve"
+    raise UsageError(f"--start must be {choices} or X,Y, not {text!r}", field="start")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Iterable, Sequence
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 if TYPE_CHECKING:
     from piezod.client import HealthOut, JobOut, JobSummaryOut, ProgressOut, RobotOut
@@ -50,7 +50,26 @@ def format_summary(job: JobOut) -> str:
     return (
         f"job {job['id']} {job['state']}: {job['reason']}\n"
         f"segments {_done_total(p)} executed ({p['segments_sent']} sent), "
-        f"final position {_point(p['position_um'])} µm, {ran}"
+        f"estimated end {_point(p['estimated_position_um'])} µm, {ran}\n"
+        f"{verdict_line(job)}"
+    )
+
+
+def verdict_line(job: JobSummaryOut) -> str:
+    """'measured (tracker, 412 samples): in the tube, max deviation 0.083 µm (ε + 3σ = 0.16), ...' or why not."""
+    q = job.get("quality")
+    if job.get("curve", {}).get("kind") == "calibration":
+        return f"measured: the calibration's moves, fitted (`piezod calibrations {job['robot']}` shows the result)"
+    if q is None:
+        if job["state"] in ("queued", "planning", "ready", "running", "paused"):
+            return "measured: not yet"
+        return "measured: no tracker samples, no verdict (the path is the estimate: dead reckoning)"
+    limit = q["epsilon_um"] + 3 * q["noise_um"]
+    verdict = "in the tube" if q["in_tube"] else "LEFT THE TUBE"
+    return (
+        f"measured ({q['source']}, {q['samples']} samples): {verdict}, max deviation {q['max_deviation_um']:.3g} µm "
+        f"(ε + 3σ = {limit:.3g}), rms {q['rms_deviation_um']:.3g} µm, {100 * q['fraction_in_tube']:.1f} % of the "
+        f"samples in the tube, {q['end_error_um']:.3g} µm from the goal at the end"
     )
 
 
@@ -123,7 +142,7 @@ def progress_line(job: JobOut, columns: int = 200) -> str:
     eta = _eta_s(done, total, t["estimated_duration_s"], t["running_s"])
     tail = f"  ETA {_seconds(eta)}" if eta is not None and state == "running" else ""
     counts = f"{done}/{total} {100 * fraction:5.1f}%"
-    where = f"  leg {p['leg']}", f"  at {_point(p['position_um'])} µm"
+    where = f"  leg {p['leg']}", f"  est. at {_point(p['estimated_position_um'])} µm"
     line = ""
     for bar, shown in ((20, 2), (10, 2), (10, 1), (10, 0), (0, 0)):
         filled = round(bar * fraction)
@@ -184,7 +203,8 @@ def format_job(job: JobOut) -> str:
         f"curve:     {job['curve']['description']}",
         f"settings:  {', '.join(settings)}",
         f"progress:  {_done_total(p)} segments executed ({p['segments_sent']} sent, {p['segments_acked']} acknowledged)"
-        f", leg {p['leg']}, at {_point(p['position_um'])} µm",
+        f", leg {p['leg']}, estimated at {_point(p['estimated_position_um'])} µm",
+        f"verdict:   {verdict_line(job)}",
         f"created:   {_local(t['created_at'])}, started {_local(t['started_at'])}, finished {_local(t['finished_at'])}",
         f"duration:  {_seconds(t['running_s'])} running (estimated {_seconds(t['estimated_duration_s'])})",
     ]
@@ -216,7 +236,8 @@ def format_status(url: str, health: HealthOut, robots: Sequence[RobotOut]) -> st
     lines = [f"piezod {health['version']} at {url}: {status if status == 'ok' else status.upper()}"]
     if health["database"] != "ok":
         lines.append(f"database: {health['database']}")
-    header = ("robot", "link", "connected", "board", "estopped", "queue", "position µm", "job", "tx/rx", "retx", "rtt")
+    header = ("robot", "link", "connected", "board", "estopped", "queue", "measured µm", "estimated µm", "job", "tx/rx",
+              "retx", "rtt")  # fmt: skip
     rows = []
     for r in robots:
         s = r["link_stats"]
@@ -228,7 +249,8 @@ def format_status(url: str, health: HealthOut, robots: Sequence[RobotOut]) -> st
                 r["board_state"] or "-",
                 "YES" if r["estopped"] else "no",
                 "-" if r["queue_depth"] is None else str(r["queue_depth"]),
-                _point(r["position_um"]),
+                _measured(r),
+                _point((r["position"]["estimated"]["x_um"], r["position"]["estimated"]["y_um"])),
                 "-" if r["current_job"] is None else str(r["current_job"]),
                 f"{s['frames_sent']}/{s['frames_received']}",
                 str(s["retransmissions"]),
@@ -248,9 +270,31 @@ def format_status(url: str, health: HealthOut, robots: Sequence[RobotOut]) -> st
             lines.append(f"{r['name']}: estopped; `piezod clear-fault {r['name']}` releases it")
         if r["queue"] in ("held", "waiting"):
             lines.append(queue_line(r))
+        tracker = r["tracker"]
+        if tracker is not None and (tracker["problem"] or tracker["stale"] or tracker["bad_lines"]):
+            bad = ", ".join(f"{n} {kind.replace('_', ' ')}" for kind, n in tracker["bad_lines"].items())
+            said = tracker["problem"] or ("stale: nothing current" if tracker["stale"] else "")
+            lines.append(f"{r['name']}: tracker {tracker['source']}: {'; '.join(x for x in (said, bad) if x)}")
     if not robots:
         lines.append("no robots")
     return "\n".join(lines)
+
+
+def _measured(robot: RobotOut) -> str:
+    """The measured position, '(stale 3.2 s)' when old, '-' without a tracker or before its first measurement."""
+    measured = robot["position"]["measured"]
+    if measured is None:
+        return "-" if robot["tracker"] is None else "none yet"
+    text = _point((measured["x_um"], measured["y_um"]))
+    return text + (f" (stale {measured['age_ms'] / 1000:.1f} s)" if measured["stale"] else "")
+
+
+def zero_line(robot: RobotOut) -> str:
+    origin = robot["tracker"]["frame"]["origin_um"] if robot["tracker"] is not None else None
+    return (
+        f"{robot['name']}: where it is measured now is the origin (0, 0) of its job frame "
+        f"(the tracker's {_point(origin)} µm, stored)"
+    )
 
 
 def queue_line(robot: RobotOut) -> str:
@@ -262,3 +306,30 @@ def queue_line(robot: RobotOut) -> str:
     if queue == "held":
         line += f": `piezod queue resume {name}` runs it again"
     return line
+
+
+def format_calibration(robot: RobotOut) -> str:
+    """The calibration in force: where it came from, and each sector's direction and speed (± where measured)."""
+    c = robot["calibration"]
+    source = c["source"] if c["source"] == "configuration" else f"measured by job {c['measured_by_job']}"
+    lines = [f"{robot['name']}: calibration in force: {source}"]
+    for j in range(c["sectors"]):
+        direction, speed = c["sector_angles_deg"][j], c["speed_um_s"][j]
+        dsig = f" ± {c['direction_sigma_deg'][j]:.2f}" if c["direction_sigma_deg"] else ""
+        ssig = f" ± {c['speed_sigma_um_s'][j]:.1f}" if c["speed_sigma_um_s"] else ""
+        lines.append(f"  sector {j + 1}: {direction:7.2f}°{dsig}, {speed:.1f}{ssig} µm/s at the reference excitation")
+    return "\n".join(lines)
+
+
+def format_calibrations(history: dict[str, Any]) -> str:
+    rows = history["calibrations"]
+    if not rows:
+        return f"{history['robot']}: no measured calibration (the configuration's is in force)"
+    lines = []
+    for c in rows:
+        sectors = ", ".join(
+            f"{d:.2f}° {v:.1f} µm/s" for d, v in zip(c["directions_deg"], c["speeds_um_s"], strict=True)
+        )
+        mark = "in force" if c["active"] else "        "
+        lines.append(f"{c['id']:>4}  {_local(c['at'])}  job {c['job']}  {mark}  {sectors}")
+    return "\n".join(lines)

@@ -8,7 +8,9 @@ For trying what a lab meets: ``--pty-link PATH`` names the pty as udev's /dev/se
 links do; SIGUSR1 unplugs the pretend adapter (its pty and that name go away, the board behind
 it carries on until its watchdog stops it) and SIGUSR2 plugs it in again (a new pty, the same
 name); ``--garble RATE`` is a bad cable. Every change of the board's state is printed with the
-wall-clock time, so that another program can tell when an ESTOP arrived.
+wall-clock time, so that another program can tell when an ESTOP arrived. ``--tracker tcp:HOST:PORT``
+is a camera over the robot (``piezod.emulator.tracker``), with the robot's systematic errors
+(``--direction-offset-deg``, true ``--speed``) for a calibration to find.
 """
 
 from __future__ import annotations
@@ -22,9 +24,11 @@ from pathlib import Path
 from firmware_protocol import BoardConfig
 from piezod.emulator.board import Emulator, EmulatorConfig
 from piezod.emulator.motion import MotionConfig
+from piezod.emulator.tracker import TrackerFeed, TrackerFeedConfig, TrackerServer
 from piezod.errors import InputError
 from piezod.links import FaultConfig, LinkSpec, create_link
 from piezod.links.base import Link
+from piezod.tracking.sources import SourceSpec
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,7 +58,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     robot.add_argument("--speed-scatter", type=float, default=0.0, help="relative σ of each segment's speed")
     robot.add_argument("--direction-scatter", type=float, default=0.0, help="σ of each segment's direction, degrees")
     robot.add_argument("--slip", type=float, default=0.0, help="σ of a random slip per segment, µm")
+    robot.add_argument(
+        "--direction-offset-deg", type=float, nargs="+", metavar="D",
+        help="each sector's true direction minus its nominal one, degrees (one per sector): what calibration finds",
+    )  # fmt: skip
     robot.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    camera = parser.add_argument_group("tracker (a camera over the robot, serving its true position)")
+    camera.add_argument(
+        "--tracker", metavar="tcp:HOST:PORT",
+        help="serve the robot's measured position as tracker lines on this TCP port (port 0: any free one, printed)",
+    )  # fmt: skip
+    camera.add_argument("--tracker-rate-hz", type=float, default=100.0, help="measurements per second (default 100)")
+    camera.add_argument("--tracker-noise-um", type=float, default=0.02, help="1-σ noise per axis (default 0.02 µm)")
+    camera.add_argument("--tracker-latency-ms", type=float, default=10.0, help="exposure to sending (default 10 ms)")
+    camera.add_argument("--tracker-dropout", type=float, default=0.0, help="fraction of measurements lost (default 0)")
+    camera.add_argument("--tracker-id", help="the id each line carries (robots sharing one stream)")
     run = parser.add_argument_group("running")
     run.add_argument("--execution-speed", type=float, default=1.0, help="run segments this many times faster")
     run.add_argument("--log", type=Path, help="write every executed segment to this CSV file")
@@ -88,6 +106,7 @@ def build(args: argparse.Namespace) -> tuple[Emulator, Link, str]:
             speed_scatter=args.speed_scatter,
             direction_scatter_deg=args.direction_scatter,
             slip_um=args.slip,
+            direction_offset_deg=tuple(args.direction_offset_deg or ()),
             seed=args.seed,
         ),
         execution_speed=args.execution_speed,
@@ -145,6 +164,7 @@ async def serve(args: argparse.Namespace) -> int:
 
         loop.add_signal_handler(signal.SIGUSR1, pulled)
         loop.add_signal_handler(signal.SIGUSR2, returned)
+    server, feeding = await _serve_tracker(args, emulator)
     task = loop.create_task(emulator.run())
     started = loop.create_task(emulator.started.wait())
     await asyncio.wait({task, started}, return_when=asyncio.FIRST_COMPLETED)
@@ -157,9 +177,34 @@ async def serve(args: argparse.Namespace) -> int:
         await asyncio.wait({task}, timeout=1.0)
         if not args.quiet and not task.done():
             print(emulator.status_line(), flush=True)
+    if feeding is not None and server is not None:
+        feeding.cancel()
+        await server.close()
     task.result()
     print(f"piezod emulator: stopped after {emulator.executed} segments", flush=True)
     return 0
+
+
+async def _serve_tracker(
+    args: argparse.Namespace, emulator: Emulator
+) -> tuple[TrackerServer | None, asyncio.Task[None] | None]:
+    """``--tracker``: the robot's true position, measured as a camera would, to every client of a TCP port."""
+    if args.tracker is None:
+        return None, None
+    spec = SourceSpec.parse(args.tracker, any_port=True)
+    if spec.kind != "tcp":
+        raise InputError(f"--tracker serves TCP only: tcp:HOST:PORT, not {args.tracker!r}")
+    feed_config = TrackerFeedConfig(
+        args.tracker_rate_hz, args.tracker_noise_um, args.tracker_latency_ms, args.tracker_dropout, args.seed
+    )
+    server = TrackerServer(spec.host, spec.port, args.tracker_id)
+    try:
+        await server.start()
+    except OSError as err:
+        raise InputError(f"--tracker: cannot listen on {spec.host}:{spec.port}: {err.strerror or err}") from err
+    print(f"piezod emulator: tracker on tcp:{spec.host}:{server.port}", flush=True)
+    feed = TrackerFeed(emulator, feed_config, server.send)
+    return server, asyncio.get_running_loop().create_task(feed.run(), name="tracker")
 
 
 def command_emulate(args: argparse.Namespace) -> int:

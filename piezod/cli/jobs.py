@@ -20,12 +20,15 @@ from typing import TYPE_CHECKING, Any, TextIO, cast
 from piezod.cli.common import UsageError, add_curve_arguments, read_points, require, start_from_arg
 from piezod.cli.display import (
     JobDisplay,
+    format_calibration,
+    format_calibrations,
     format_job,
     format_jobs,
     format_status,
     format_summary,
     queue_line,
     state_line,
+    zero_line,
 )
 from piezod.errors import ClientError
 from piezod.jobs.states import FINISHED, JobState
@@ -108,7 +111,10 @@ def _add_submit_arguments(parser: argparse.ArgumentParser) -> None:
     job.add_argument("--epsilon", type=float, metavar="UM", help="tube half-width ε in µm (default 0.1)")
     job.add_argument("--alpha", type=float, metavar="DEG", help="α of sector 1: only to check the robot's calibration")
     job.add_argument("--sectors", type=int, metavar="M", help="sector count: only to check the robot's calibration")
-    job.add_argument("--start", metavar="lower|upper|curve|X,Y", help="where on the tube to start (default lower)")
+    job.add_argument(
+        "--start", metavar="lower|upper|curve|here|X,Y",
+        help="where on the tube to start (default lower); here: where the robot is measured when the job starts",
+    )  # fmt: skip
     job.add_argument("--step", type=float, metavar="UM", help="look-ahead s ≥ ε, µm (default ε)")
     job.add_argument("--amplitude", type=float, metavar="V", help="excitation amplitude (default: the robot's)")
     job.add_argument("--frequency", type=int, metavar="HZ", help="excitation frequency (default: the robot's)")
@@ -160,7 +166,7 @@ def job_body_from_args(args: argparse.Namespace, stdin: TextIO) -> dict[str, Any
 
 
 def _start_json(text: str) -> str | list[float]:
-    start = start_from_arg(text)
+    start = start_from_arg(text, here=True)
     return start if isinstance(start, str) else [start[0], start[1]]
 
 
@@ -195,33 +201,65 @@ def command_submit(args: argparse.Namespace) -> int:
     with connect(args) as client:
         if "robot" not in body:
             body["robot"] = default_robot(client)
-        if args.detach:
-            job = client.submit(body)
+        return _submit_and_follow(args, client, lambda: client.submit(body))
+
+
+@_explained
+def command_calibrate(args: argparse.Namespace) -> int:
+    with connect(args) as client:
+        if args.reset:
+            robot = client.reset_calibration(args.robot)
             if args.json:
-                _print_json(job)
+                _print_json(robot)
             else:
-                print(
-                    f"job {job['id']} submitted to {job['robot']} ({job['state']}); `piezod job {job['id']}` shows it"
-                )
+                print(f"{robot['name']}: the configuration's calibration is in force again")
             return 0
-        display = JobDisplay(sys.stderr)
-        submitted: JobOut | None = None
-        while True:  # once more after each Ctrl-C that was answered "no"
-            with contextlib.ExitStack() as stream:
-                events = subscribe(client, stream, display)  # before submitting: no event of the job can be missed
-                job = client.submit(body) if submitted is None else client.job(submitted["id"])
-                submitted = job
-                try:
-                    final = follow(client, job, events, display)
-                    break
-                except KeyboardInterrupt:
-                    display.clear()
-                    stream.close()  # no events pile up while the user decides
-                    answered = interrupted(client, job["id"], sys.stdin, sys.stderr)
-                    if answered is not None:
-                        return answered
-                finally:
-                    display.clear()
+        spec = {"move_um": args.move_um, "repeats": args.repeats, "rest_s": args.rest_s}
+        spec = {k: v for k, v in spec.items() if v is not None}
+        code = _submit_and_follow(args, client, lambda: client.calibrate(args.robot, spec))
+        if code == 0 and not args.json and not args.detach:
+            print(format_calibration(client.robot(args.robot)))
+        return code
+
+
+@_explained
+def command_calibrations(args: argparse.Namespace) -> int:
+    with connect(args) as client:
+        history = client.calibrations(args.robot)
+    if args.json:
+        _print_json(history)
+    else:
+        print(format_calibrations(history))
+    return 0
+
+
+def _submit_and_follow(args: argparse.Namespace, client: PiezodClient, submit: Callable[[], JobOut]) -> int:
+    """Submit (``submit()``) and follow the job live until it ends, as `piezod submit` does; 0 if it completed."""
+    if args.detach:
+        job = submit()
+        if args.json:
+            _print_json(job)
+        else:
+            print(f"job {job['id']} submitted to {job['robot']} ({job['state']}); `piezod job {job['id']}` shows it")
+        return 0
+    display = JobDisplay(sys.stderr)
+    submitted: JobOut | None = None
+    while True:  # once more after each Ctrl-C that was answered "no"
+        with contextlib.ExitStack() as stream:
+            events = subscribe(client, stream, display)  # before submitting: no event of the job can be missed
+            job = submit() if submitted is None else client.job(submitted["id"])
+            submitted = job
+            try:
+                final = follow(client, job, events, display)
+                break
+            except KeyboardInterrupt:
+                display.clear()
+                stream.close()  # no events pile up while the user decides
+                answered = interrupted(client, job["id"], sys.stdin, sys.stderr)
+                if answered is not None:
+                    return answered
+            finally:
+                display.clear()
     if args.json:
         _print_json(final)
     else:
@@ -465,6 +503,17 @@ def command_clear_fault(args: argparse.Namespace) -> int:
 
 
 @_explained
+def command_zero(args: argparse.Namespace) -> int:
+    with connect(args) as client:
+        robot = client.zero(args.robot)
+    if args.json:
+        _print_json(robot)
+    else:
+        print(zero_line(robot))
+    return 0
+
+
+@_explained
 def command_queue(args: argparse.Namespace) -> int:
     with connect(args) as client:
         if args.action == "resume":
@@ -545,6 +594,35 @@ def register(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "runs it again.",
     )
     clear.add_argument("robot", metavar="ROBOT")
+    calibrate = add(
+        "calibrate",
+        command_calibrate,
+        "measure a robot's sector directions and speeds with its tracker",
+        "Queue a calibration job and follow it: each sector is driven for short moves, in turn, repeated, the "
+        "robot still between them (a pattern that comes back near where it began); the tracker's samples give "
+        "each sector's true direction and speed, with their uncertainties, which are stored and put in force: "
+        "later jobs are planned with them. Needs a tracker. --reset puts the configuration's calibration back.",
+        "example: piezod calibrate stage-a --move-um 10 --repeats 4",
+    )
+    calibrate.add_argument("robot", metavar="ROBOT")
+    calibrate.add_argument("--move-um", type=float, help="each move's nominal length, µm (default 10)")
+    calibrate.add_argument("--repeats", type=int, help="rounds of one move per sector (default 4)")
+    calibrate.add_argument("--rest-s", type=float, help="the robot still after each move, s (default 0.2)")
+    calibrate.add_argument("--detach", action="store_true", help="queue it and return at once")
+    calibrate.add_argument("--reset", action="store_true", help="the configuration's calibration again")
+    history = add(
+        "calibrations", command_calibrations, "list a robot's measured calibrations",
+        "List a robot's measured calibrations, newest first, with the one in force marked.",
+    )  # fmt: skip
+    history.add_argument("robot", metavar="ROBOT")
+    zero = add(
+        "zero",
+        command_zero,
+        "make where a robot is measured the origin of its job frame",
+        "Make the robot's current measured position (0, 0) of its job frame: jobs' curves are written in that "
+        "frame. Stored: it survives restarts. Needs a tracker with a current measurement, and no job running.",
+    )
+    zero.add_argument("robot", metavar="ROBOT")
     queue = add(
         "queue",
         command_queue,

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from typing import TYPE_CHECKING, Any
 
-from piezod.cli.common import UNITS, add_curve_arguments, curve_from_args, start_from_arg
+from piezod.cli.common import UNITS, UsageError, add_curve_arguments, curve_from_args, start_from_arg
 from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
 
 if TYPE_CHECKING:
@@ -20,11 +21,25 @@ def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
     add_curve_arguments(curve)
     method = parser.add_argument_group("method")
     method.add_argument("--epsilon", type=float, default=0.1, help="tube half-width ε (default 0.1)")
-    method.add_argument(
-        "--alpha", type=float, default=0.0, help="angle α of sector 1 to the x axis, degrees (default 0)"
+    angles = method.add_mutually_exclusive_group()
+    angles.add_argument(
+        "--alpha",
+        type=float,
+        default=0.0,
+        help="angle α of sector 1 to the x axis, degrees (default 0); sector j points at α + (360°/m)(j − 1)",
+    )
+    angles.add_argument(
+        "--directions",
+        type=float,
+        nargs="+",
+        metavar="DEG",
+        help="where each sector points, degrees, one per sector (a calibration's measurement), "
+        "instead of --alpha's even spread; no half-plane may hold them all",
     )
     method.add_argument(
-        "--sectors", type=int, default=3, help=f"electrode sectors m, {MIN_SECTORS} to {MAX_SECTORS} (default 3)"
+        "--sectors",
+        type=int,
+        help=f"electrode sectors m, {MIN_SECTORS} to {MAX_SECTORS} (default 3, or one per --directions)",
     )
     method.add_argument(
         "--start",
@@ -51,10 +66,12 @@ def format_plan(plan: Plan, unit: str, *, legs: bool = True) -> str:
     u = UNITS[unit]
     s = plan.settings
     angles = ", ".join(f"{a:g}°" for a in s.sector_angles_deg())
+    sectors = f"α = {s.alpha_deg:g}°, m = {s.sectors} (γ = {angles})"
+    if s.directions_deg is not None:
+        sectors = f"m = {s.sectors} (γ = {angles}, as given)"
     lines = [
         plan.curve,
-        f"ε = {s.epsilon:g} {u}, α = {s.alpha_deg:g}°, m = {s.sectors} (γ = {angles}), "
-        f"s = {s.step:g} {u}, start: {s.start}",
+        f"ε = {s.epsilon:g} {u}, {sectors}, s = {s.step:g} {u}, start: {s.start}",
         f"status: {plan.status}: {plan.reason}",
         f"switching points n = {plan.switching_points}, path length {plan.total_length:.6g} {u}",
     ]
@@ -106,6 +123,7 @@ def command_plan(args: argparse.Namespace) -> int:
             start=start_from_arg(args.start),
             step=args.step,
             on_progress=progress,
+            directions_deg=args.directions,
         )
     finally:
         progress.done()
@@ -149,7 +167,7 @@ def emulate(plan: Plan, curve: Curve, args: argparse.Namespace) -> tuple[Any, di
 
     import numpy as np
 
-    from piezod.emulator.trial import emulate_plan
+    from piezod.emulator.trial import emulate_plan, motion_for
     from piezod.planning.tube import check_path
     from piezod.segments import Calibration
 
@@ -166,8 +184,17 @@ def emulate(plan: Plan, curve: Curve, args: argparse.Namespace) -> tuple[Any, di
         speed_um_s=(args.speed,),
         amplitude_v=args.amplitude,
         frequency_hz=args.frequency,
+        direction_deg=plan.settings.directions_deg,
     )
-    trial = emulate_plan(in_um, calibration)
+    motion = motion_for(calibration)
+    for j, direction in enumerate(calibration.directions_deg, start=1):
+        if abs(math.remainder(motion.direction_deg(j) - direction, 360.0)) > 1e-9:
+            # an emulator that moves its sectors by α alone would report a true path the plan never had
+            raise UsageError(
+                f"--emulate cannot follow --directions: the emulator drives sector {j} at "
+                f"{motion.direction_deg(j) % 360.0:g}°, not {direction:g}°"
+            )
+    trial = emulate_plan(in_um, calibration, motion=motion)
     path = trial.path_um / scale
     report = check_path(curve, path[:-1], path[1:], plan.settings.epsilon)
     # each sector's rounding to whole µs is carried, never summed: half a µs of motion per sector at most

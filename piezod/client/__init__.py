@@ -7,23 +7,31 @@ the command line's client commands start at once.
 from piezod.client.client import (
     CalibrationOut,
     CurveBriefOut,
+    EstimatedPositionOut,
     EstopOut,
+    FrameOut,
     HealthOut,
     JobListOut,
     JobOut,
     JobSummaryOut,
     LinkStatsOut,
+    MeasuredPositionOut,
     PiezodClient,
     PlanOut,
+    PositionOut,
     ProgressOut,
+    QualityOut,
     RobotListOut,
     RobotOut,
     TimingsOut,
+    TraceOut,
+    TrackerOut,
 )
 from piezod.client.sse import SseDecoder, SseEvent
 
 __all__ = [
-    "CalibrationOut", "CurveBriefOut", "EstopOut", "HealthOut", "JobListOut", "JobOut", "JobSummaryOut",
-    "LinkStatsOut", "PiezodClient", "PlanOut", "ProgressOut", "RobotListOut", "RobotOut", "SseDecoder", "SseEvent",
-    "TimingsOut",
+    "CalibrationOut", "CurveBriefOut", "EstimatedPositionOut", "EstopOut", "FrameOut", "HealthOut", "JobListOut",
+    "JobOut", "JobSummaryOut", "LinkStatsOut", "MeasuredPositionOut", "PiezodClient", "PlanOut", "PositionOut",
+    "ProgressOut", "QualityOut", "RobotListOut", "RobotOut", "SseDecoder", "SseEvent", "TimingsOut", "TraceOut",
+    "TrackerOut",
 ]  # fmt: skip

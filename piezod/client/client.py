@@ -34,8 +34,22 @@ class ProgressOut(TypedDict):
     segments_acked: int
     segments_done: int
     leg: int
-    position_um: list[float] | None
+    estimated_position_um: list[float] | None
     planning_fraction: float | None
+
+
+class QualityOut(TypedDict):
+    source: str
+    samples: int
+    epsilon_um: float
+    noise_um: float
+    max_deviation_um: float
+    rms_deviation_um: float
+    fraction_in_tube: float
+    end_error_um: float
+    plan_end_error_um: float | None
+    in_tube: bool
+    worst_t: float
 
 
 class TimingsOut(TypedDict):
@@ -63,6 +77,7 @@ class JobSummaryOut(TypedDict):
     progress: ProgressOut
     timings: TimingsOut
     plan: dict[str, Any] | None
+    quality: QualityOut | None
 
 
 class JobOut(JobSummaryOut):
@@ -91,10 +106,15 @@ class LinkStatsOut(TypedDict):
 
 
 class CalibrationOut(TypedDict):
+    source: str
+    measured_at: float | None
+    measured_by_job: int | None
     sectors: int
     alpha_deg: float
     sector_angles_deg: list[float]
+    direction_sigma_deg: list[float] | None
     speed_um_s: list[float]
+    speed_sigma_um_s: list[float] | None
     reference_amplitude_v: float
     reference_frequency_hz: float
     amplitude_v: float
@@ -105,6 +125,54 @@ class CalibrationOut(TypedDict):
     min_duration_us: int
     max_duration_us: int
     dead_time_us: int
+
+
+class MeasuredPositionOut(TypedDict):
+    x_um: float
+    y_um: float
+    t: float
+    age_ms: float
+    stale: bool
+    source: str
+
+
+class EstimatedPositionOut(TypedDict):
+    x_um: float
+    y_um: float
+
+
+class PositionOut(TypedDict):
+    measured: MeasuredPositionOut | None
+    estimated: EstimatedPositionOut
+
+
+class FrameOut(TypedDict):
+    rotation_deg: float
+    scale: float
+    offset_um: list[float]
+    origin_um: list[float]
+
+
+class TrackerOut(TypedDict):
+    source: str
+    connected: bool
+    problem: str
+    stale: bool
+    samples_received: int
+    bad_lines: dict[str, int]
+    reconnects: int
+    noise_um: float
+    latency_ms: float
+    timeout_ms: float
+    frame: FrameOut
+
+
+class TraceOut(TypedDict):
+    job: int
+    source: str
+    unit: str
+    samples: list[list[float | None]]
+    quality: QualityOut | None
 
 
 class RobotOut(TypedDict):
@@ -121,8 +189,8 @@ class RobotOut(TypedDict):
     firmware: str | None
     acked_seq: int | None
     done_seq: int | None
-    position_um: list[float]
-    board_position_um: list[float] | None
+    position: PositionOut
+    tracker: TrackerOut | None
     busy: bool
     estopped: bool
     emulated: bool
@@ -158,6 +226,7 @@ class PlanOut(TypedDict):
     epsilon_um: float
     alpha_deg: float
     sectors: int
+    sector_angles_deg: list[float]
     length_um: float
     segments: int | None
     estimated_duration_s: float | None
@@ -295,9 +364,30 @@ class PiezodClient:
                 raise TimeoutError(f"job {job_id} is still {job['state']} after {timeout_s:g} s")
             time.sleep(poll_s)
 
+    def trace(self, job_id: int) -> TraceOut:
+        """What the job's robot did: its measured samples and the verdict on them (``source`` says whether they
+        were measured, or are the estimate of a robot without a tracker)."""
+        return cast(TraceOut, self._json("GET", f"/v1/jobs/{int(job_id)}/trace"))
+
     def trace_csv(self, job_id: int) -> str:
-        """The path the job's robot followed so far, ``x_um,y_um`` per line (estimated: dead reckoning)."""
+        """The same samples, ``t,x_um,y_um,segment`` per line (an estimate's ``t`` is empty)."""
         return self._request("GET", f"/v1/jobs/{int(job_id)}/trace.csv").text
+
+    def calibrate(self, robot: str, spec: Mapping[str, Any] | None = None) -> JobOut:
+        """Queue a calibration job for the robot (``spec``: move_um, repeats, rest_s); it runs like any job."""
+        return cast(JobOut, self._json("POST", f"/v1/robots/{quote(robot, safe='')}/calibrate", json=dict(spec or {})))
+
+    def calibrations(self, robot: str) -> dict[str, Any]:
+        """The robot's measured calibrations, newest first (``active``: in force)."""
+        return cast(dict[str, Any], self._json("GET", f"/v1/robots/{quote(robot, safe='')}/calibrations"))
+
+    def reset_calibration(self, robot: str) -> RobotOut:
+        """The configuration's calibration in force again."""
+        return cast(RobotOut, self._json("DELETE", f"/v1/robots/{quote(robot, safe='')}/calibration"))
+
+    def zero(self, robot: str) -> RobotOut:
+        """Make the robot's measured position the origin of its job frame (stored)."""
+        return cast(RobotOut, self._json("POST", f"/v1/robots/{quote(robot, safe='')}/zero"))
 
     @contextlib.contextmanager
     def events(self, *, read_timeout_s: float = 30.0) -> Iterator[Iterator[SseEvent]]:

@@ -23,6 +23,7 @@ Without a file, the default is one emulated robot, so the daemon runs out of the
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tomllib
 from collections.abc import Mapping
@@ -35,6 +36,9 @@ from piezod.errors import ConfigError, InputError
 from piezod.links import LinkSpec
 from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
 from piezod.segments import Calibration
+from piezod.tracking.frame import TrackerFrame
+from piezod.tracking.sources import SourceSpec
+from piezod.tracking.tracker import TrackerSettings
 
 DEFAULT_STATE_DIR = Path("~/.local/state/piezod")
 
@@ -48,6 +52,9 @@ class CalibrationConfig(_Strict):
 
     sectors: int = Field(default=3, ge=MIN_SECTORS, le=MAX_SECTORS)
     alpha_deg: float = 0.0
+    direction_deg: list[float] | None = Field(
+        default=None, description="where each sector points, degrees, one per sector, as measured (none: from α)"
+    )
     speed_um_s: float | list[float] = 200.0
     reference_amplitude_v: float = Field(default=40.0, gt=0)
     reference_frequency_hz: float = Field(default=25_000.0, gt=0)
@@ -68,7 +75,7 @@ class CalibrationConfig(_Strict):
 
 
 class EmulatorSettings(_Strict):
-    """The in-process emulator of an ``emulated`` robot: its board and how real its robot is."""
+    """The in-process emulator of an ``emulated`` robot: its board, how real its robot is, its camera."""
 
     execution_speed: float = Field(default=1.0, gt=0, description="segments run this many times faster")
     queue_capacity: int = Field(default=64, ge=1, le=255)
@@ -76,6 +83,20 @@ class EmulatorSettings(_Strict):
     speed_scatter: float = Field(default=0.0, ge=0)
     direction_scatter_deg: float = Field(default=0.0, ge=0)
     slip_um: float = Field(default=0.0, ge=0)
+    direction_offset_deg: list[float] = Field(
+        default_factory=list, description="each sector's true direction minus its calibrated one (none: 0)"
+    )
+    speed_um_s: float | list[float] | None = Field(
+        default=None, description="the true speeds at the reference excitation (default: the calibration's)"
+    )
+    place_at_start: bool = Field(
+        default=True, description="put the robot down at each job's start, as a person would (no start check)"
+    )
+    tracker: bool = Field(default=True, description="a camera over the emulated robot: its measured position")
+    tracker_rate_hz: float = Field(default=100.0, gt=0, le=10_000)
+    tracker_noise_um: float = Field(default=0.02, ge=0)
+    tracker_latency_ms: float = Field(default=10.0, ge=0)
+    tracker_dropout: float = Field(default=0.0, ge=0, lt=1)
     seed: int = 0
     log: Path | None = Field(default=None, description="CSV of every segment executed")
     record: Path | None = Field(default=None, description="the board's traffic, for CAN tools (.log, .asc, .blf)")
@@ -84,6 +105,37 @@ class EmulatorSettings(_Strict):
         pattern=r"^(can|serial):[1-9][0-9]*$",
         description="frames take their real time: 'can:BITRATE' or 'serial:BAUD' (the wire-time model)",
     )
+
+
+class TrackerConfig(_Strict):
+    """A robot's position source and how its frame maps to the robot's job frame (see piezod.tracking)."""
+
+    source: str = Field(description="tcp:HOST:PORT, udp:HOST:PORT, serial:URL, board or emulator")
+    rotation_deg: float = 0.0
+    scale: float = Field(default=1.0, gt=0)
+    offset_um: tuple[float, float] = (0.0, 0.0)
+    noise_um: float = Field(default=0.05, ge=0, description="the tracker's own 1-σ noise")
+    latency_ms: float = Field(default=10.0, ge=0, description="from the exposure to the line arriving")
+    timeout_ms: float = Field(default=500.0, gt=0, description="no measurement for this long: stale")
+    id: str | None = Field(default=None, min_length=1, description="this robot's id on a stream shared by several")
+
+    @model_validator(mode="after")
+    def _check_source(self) -> TrackerConfig:
+        try:
+            SourceSpec.parse(self.source)
+        except InputError as err:
+            raise ValueError(str(err)) from err
+        return self
+
+    @property
+    def source_spec(self) -> SourceSpec:
+        return SourceSpec.parse(self.source)
+
+    def settings(self) -> TrackerSettings:
+        frame = TrackerFrame(self.rotation_deg, self.scale, self.offset_um)
+        return TrackerSettings(
+            self.source, frame, self.noise_um, self.latency_ms / 1000, self.timeout_ms / 1000, robot_id=self.id
+        )
 
 
 class RobotConfig(_Strict):
@@ -96,6 +148,12 @@ class RobotConfig(_Strict):
     emulated: bool = False
     emulator: EmulatorSettings = Field(default_factory=EmulatorSettings)
     calibration: CalibrationConfig = Field(default_factory=CalibrationConfig)
+    tracker: TrackerConfig | None = Field(
+        default=None, description="where the robot's measured position comes from (emulated robots: their camera)"
+    )
+    start_tolerance_um: float | None = Field(
+        default=None, gt=0, description="a job whose start is further from the measured robot is refused (default ε/2)"
+    )
 
     @model_validator(mode="after")
     def _check_link(self) -> RobotConfig:
@@ -109,7 +167,21 @@ class RobotConfig(_Strict):
             raise ValueError("an emulated robot's link must be 'loopback' or 'virtual:CHANNEL'")
         if self.emulated and spec.kind == "serial":
             raise ValueError("an emulated robot's link must be 'loopback' or 'virtual:CHANNEL'")
+        if self.tracker is not None and self.tracker.source == "emulator" and not self.emulated:
+            raise ValueError("tracker source 'emulator' needs emulated = true (it is the emulated robot's camera)")
         return self
+
+    def tracker_settings(self) -> TrackerSettings | None:
+        """The robot's tracker: as configured, else an emulated robot's camera (unless it has none)."""
+        if self.tracker is not None:
+            settings = self.tracker.settings()
+            if self.tracker.source == "emulator" and "noise_um" not in self.tracker.model_fields_set:
+                settings = dataclasses.replace(settings, noise_um=self.emulator.tracker_noise_um)
+            return settings
+        if self.emulated and self.emulator.tracker:
+            e = self.emulator
+            return TrackerSettings("emulator", noise_um=e.tracker_noise_um, latency_s=e.tracker_latency_ms / 1000)
+        return None
 
     @property
     def link_spec(self) -> LinkSpec:

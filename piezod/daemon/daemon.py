@@ -9,8 +9,11 @@ CAN bus. An ``emulated`` robot gets an in-process emulator on the far side of it
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import os
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,6 +21,7 @@ from firmware_protocol import BoardConfig
 from piezod.daemon.config import PiezodConfig, RobotConfig
 from piezod.daemon.workers import ChildPool
 from piezod.emulator.board import Emulator, EmulatorConfig
+from piezod.emulator.tracker import TrackerFeed, TrackerFeedConfig
 from piezod.emulator.trial import motion_for
 from piezod.errors import ConfigError, InputError
 from piezod.jobs.manager import PLANNER_MODULES, JobManager, RobotSlot
@@ -27,6 +31,9 @@ from piezod.links.base import Link
 from piezod.links.loopback import LoopbackLink
 from piezod.segments import Calibration
 from piezod.streaming import Port, Robot, StreamConfig
+from piezod.tracking.lines import TrackerSample
+from piezod.tracking.sources import SourceSpec, run_source
+from piezod.tracking.tracker import Tracker
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +54,9 @@ class Daemon:
         self.ports: dict[str, Port] = {}
         self.robots: dict[str, Robot] = {}
         self.emulators: dict[str, Emulator] = {}
+        self.trackers: dict[str, Tracker] = {}
         self._emulator_tasks: list[asyncio.Task[None]] = []
+        self._tracker_tasks: list[asyncio.Task[None]] = []
         self._warming: asyncio.Future[None] | None = None
         slots: dict[str, RobotSlot] = {}
         for robot_config in self.config.robots:
@@ -55,9 +64,18 @@ class Daemon:
             port = self._port(robot_config)
             robot = Robot(robot_config.name, port, robot_config.node_id, calibration, self.stream_config)
             self.robots[robot.name] = robot
+            measuring = robot_config.tracker_settings()
+            tracker = Tracker(measuring) if measuring is not None else None
+            if tracker is not None:
+                self.trackers[robot.name] = tracker
             emulator = self.emulators.get(robot.name)
-            before_job = emulator.place if emulator is not None else None
-            slots[robot.name] = RobotSlot(robot, emulated=emulator is not None, before_job=before_job)
+            before_job = None
+            if emulator is not None and robot_config.emulator.place_at_start:
+                before_job = _placer(emulator, tracker)
+            slots[robot.name] = RobotSlot(
+                robot, emulated=emulator is not None, before_job=before_job, tracker=tracker,
+                start_tolerance_um=robot_config.start_tolerance_um,
+            )  # fmt: skip
         settings = self.config.daemon
         # every pool before the forkserver starts, so that it imports what each of them needs once;
         # spares where a person waits for the answer (a submission's checks, a dry run, a plot)
@@ -106,13 +124,19 @@ class Daemon:
 
     def _emulate(self, robot: RobotConfig, link: Link) -> None:
         c, e = robot.calibration, robot.emulator
-        motion = motion_for(
-            _calibration(robot),
-            speed_scatter=e.speed_scatter,
-            direction_scatter_deg=e.direction_scatter_deg,
-            slip_um=e.slip_um,
-            seed=e.seed,
-        )
+        true_speeds = [e.speed_um_s] if isinstance(e.speed_um_s, float | int) else e.speed_um_s
+        try:
+            motion = motion_for(
+                _calibration(robot),
+                true_speeds_um_s=true_speeds,
+                speed_scatter=e.speed_scatter,
+                direction_scatter_deg=e.direction_scatter_deg,
+                slip_um=e.slip_um,
+                direction_offset_deg=tuple(e.direction_offset_deg),
+                seed=e.seed,
+            )
+        except InputError as err:
+            raise ConfigError(f"robot {robot.name!r}: emulator: {err}") from err
         board = BoardConfig(
             sectors=c.sectors, queue_capacity=e.queue_capacity, watchdog_ms=e.watchdog_ms, has_position=True
         )
@@ -132,11 +156,35 @@ class Daemon:
         for name, emulator in self.emulators.items():
             self._emulator_tasks.append(loop.create_task(emulator.run(), name=f"emulator {name}"))
             await emulator.started.wait()
+        self._start_trackers(loop)
         for port in self.ports.values():
             await port.start()
         for robot in self.robots.values():
             robot.start()
         await self.manager.start()
+
+    def _start_trackers(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Each tracker in the frame stored for it (a zeroed robot), fed by its source."""
+        origins = self.store.origins()
+        for name, tracker in self.trackers.items():
+            if name in origins:
+                tracker.set_frame(dataclasses.replace(tracker.frame, origin_um=origins[name][0]))
+            spec = SourceSpec.parse(tracker.source)
+            if spec.kind == "emulator":
+                e = self._robot_config(name).emulator
+                feed_config = TrackerFeedConfig(
+                    e.tracker_rate_hz, e.tracker_noise_um, e.tracker_latency_ms, e.tracker_dropout, e.seed
+                )
+                feed = TrackerFeed(self.emulators[name], feed_config, tracker.receive)
+                tracker.connected = True
+                self._tracker_tasks.append(loop.create_task(feed.run(), name=f"camera of {name}"))
+            elif spec.kind == "board":
+                self.robots[name].on_position = _board_measurements(tracker)
+            else:
+                self._tracker_tasks.append(loop.create_task(run_source(spec, tracker), name=f"tracker of {name}"))
+
+    def _robot_config(self, name: str) -> RobotConfig:
+        return next(robot for robot in self.config.robots if robot.name == name)
 
     async def _warm_up_pools(self) -> None:
         for pool in self._pools:
@@ -152,6 +200,8 @@ class Daemon:
 
         if self._warming is not None:
             self._warming.cancel()
+        for task in self._tracker_tasks:
+            task.cancel()
         await self.manager.close(left(0.7))
         for robot in self.robots.values():
             await robot.close()
@@ -169,6 +219,25 @@ class Daemon:
             for task in stuck:
                 task.cancel()
         self.store.close()
+
+
+def _placer(emulator: Emulator, tracker: Tracker | None) -> Callable[[tuple[float, float]], None]:
+    """Put the emulated robot down at a job's start (in its job frame: where its camera sees it so)."""
+
+    def place(start_um: tuple[float, float]) -> None:
+        emulator.place(tracker.frame.to_tracker(*start_um) if tracker is not None else start_um)
+
+    return place
+
+
+def _board_measurements(tracker: Tracker) -> Callable[[float, float], None]:
+    """The board's POSITION messages as a tracker's measurements, exposed ``latency_s`` before they arrived."""
+
+    def measured(x_um: float, y_um: float) -> None:
+        tracker.connected = True
+        tracker.receive(TrackerSample(time.time() - tracker.settings.latency_s, x_um, y_um))
+
+    return measured
 
 
 def _wire(setting: str | None) -> tuple[dict[str, object], dict[str, object]]:

@@ -77,3 +77,24 @@ class _DaemonCollector(Collector):
             if stats.rtt_s is not None:
                 rtt.add_metric([name], stats.rtt_s)
         yield from (connected, segments, retransmits, errors, rtt, frames)
+        yield from self._trackers()
+
+    def _trackers(self) -> Iterator[Metric]:
+        robot = ["robot"]
+        up = GaugeMetricFamily("piezod_tracker_connected", "1 while the robot's tracker source is open", labels=robot)
+        fresh = GaugeMetricFamily("piezod_tracker_current", "1 while its latest measurement is not stale", labels=robot)
+        age = GaugeMetricFamily("piezod_tracker_age_seconds", "Since the latest measurement's exposure", labels=robot)
+        samples = CounterMetricFamily("piezod_tracker_samples", "Measurements received", labels=robot)
+        bad = CounterMetricFamily("piezod_tracker_bad_lines", "Tracker lines refused, by why", labels=["robot", "kind"])
+        reconnects = CounterMetricFamily("piezod_tracker_reconnects", "Tracker connections lost", labels=robot)
+        for name, tracker in self.daemon.trackers.items():
+            up.add_metric([name], 1.0 if tracker.connected else 0.0)
+            fresh.add_metric([name], 0.0 if tracker.stale else 1.0)
+            seconds = tracker.age_s()
+            if seconds is not None:
+                age.add_metric([name], seconds)
+            samples.add_metric([name], tracker.received)
+            for kind, count in sorted(tracker.bad_lines.items()):
+                bad.add_metric([name, kind], count)
+            reconnects.add_metric([name], tracker.reconnects)
+        yield from (up, fresh, age, samples, bad, reconnects)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field
+from typing import Any
 
 from piezod.errors import InputError
 from piezod.physics import MotionLaw
@@ -29,6 +30,11 @@ class MotionConfig:
     speed_scatter: float = 0.0  # relative standard deviation of a segment's speed
     direction_scatter_deg: float = 0.0  # standard deviation of a segment's direction
     slip_um: float = 0.0  # standard deviation of a random displacement per segment
+    #: each sector's true direction minus its nominal one (a real plate's sectors never point exactly
+    #: where their angles say): none, or one per sector; what a calibration must find
+    direction_offset_deg: tuple[float, ...] = ()
+    #: the sectors' nominal directions, when not the even spread from α (a calibrated robot's)
+    directions_deg: tuple[float, ...] | None = None
     seed: int = 0
     speeds: tuple[float, ...] = field(init=False)
     law: MotionLaw = field(init=False, repr=False, compare=False)
@@ -42,27 +48,38 @@ class MotionConfig:
                 f"speed_um_s needs one value or one per sector ({self.sectors}), all ≥ 0, not {self.speed_um_s!r}",
                 field="speed_um_s",
             )
+        offsets = tuple(float(v) for v in self.direction_offset_deg)
+        if offsets and (len(offsets) != self.sectors or not all(math.isfinite(v) for v in offsets)):
+            raise InputError(
+                f"direction_offset_deg needs one angle per sector ({self.sectors}), not {self.direction_offset_deg!r}",
+                field="direction_offset_deg",
+            )
+        object.__setattr__(self, "direction_offset_deg", offsets)
         if self.threshold_v >= self.reference_amplitude_v:
             raise InputError("threshold_v must be below reference_amplitude_v", field="threshold_v")
         if self.quality_factor <= 0 or self.resonance_hz <= 0:
             raise InputError("resonance_hz and quality_factor must be > 0", field="quality_factor")
         object.__setattr__(self, "speeds", speeds)
         law = MotionLaw(self.sectors, self.alpha_deg, speeds, self.reference_amplitude_v, self.reference_frequency_hz,
-                        self.resonance_hz, self.quality_factor, self.threshold_v)  # fmt: skip
+                        self.resonance_hz, self.quality_factor, self.threshold_v,
+                        tuple(self.directions_deg) if self.directions_deg is not None else None)  # fmt: skip
         object.__setattr__(self, "law", law)
 
     @classmethod
-    def exactly(cls, law: MotionLaw, **noise: float) -> MotionConfig:
-        """A robot that moves by ``law`` (plus ``noise``: speed_scatter, direction_scatter_deg, slip_um, seed)."""
+    def exactly(cls, law: MotionLaw, **noise: Any) -> MotionConfig:
+        """A robot that moves by ``law`` (plus ``noise``: speed_scatter, direction_scatter_deg, slip_um,
+        direction_offset_deg, seed)."""
         return cls(
             sectors=law.sectors, alpha_deg=law.alpha_deg, speed_um_s=law.speeds_um_s,
             reference_amplitude_v=law.reference_amplitude_v, reference_frequency_hz=law.reference_frequency_hz,
             resonance_hz=law.resonance_hz, quality_factor=law.quality_factor, threshold_v=law.threshold_v,
-            **noise,  # type: ignore[arg-type]
+            directions_deg=law.directions_deg, **noise,
         )  # fmt: skip
 
     def direction_deg(self, sector: int) -> float:
-        return self.law.direction_deg(sector)
+        """Where ``sector`` truly drives the robot: its nominal direction plus its offset."""
+        offset = self.direction_offset_deg[sector - 1] if self.direction_offset_deg else 0.0
+        return self.law.direction_deg(sector) + offset
 
 
 class MotionModel:

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,10 +38,19 @@ class Trial:
     short_legs: tuple[ShortLeg, ...]
 
 
-def motion_for(calibration: Calibration, **noise: float) -> MotionConfig:
-    """A robot that moves as the calibration says (and, with ``noise``, strays as a real one does)."""
+def motion_for(
+    calibration: Calibration, *, true_speeds_um_s: Sequence[float] | None = None, **noise: Any
+) -> MotionConfig:
+    """A robot that moves as the calibration says (and, with ``noise``, strays as a real one does).
+
+    ``true_speeds_um_s`` and ``noise``'s ``direction_offset_deg`` make it differ from the calibration
+    systematically, as a robot whose calibration is out of date does."""
     threshold_v = min(5.0, calibration.amplitude_v / 2)  # well below the excitation the calibration uses
-    return MotionConfig.exactly(dataclasses.replace(calibration.law, threshold_v=threshold_v), **noise)
+    law = dataclasses.replace(calibration.law, threshold_v=threshold_v)
+    if true_speeds_um_s:
+        speeds = tuple(float(v) for v in true_speeds_um_s)
+        law = dataclasses.replace(law, speeds_um_s=speeds * calibration.sectors if len(speeds) == 1 else speeds)
+    return MotionConfig.exactly(law, **noise)
 
 
 async def run_trial(

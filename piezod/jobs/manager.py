@@ -40,19 +40,21 @@ from piezod.errors import (
     InputError,
     JobNotFoundError,
     JobStateError,
+    NotAtStartError,
     OffloadError,
     ParameterError,
     PiezodError,
     StoreError,
     TooMuchWorkError,
+    TrackerError,
     WorkTimeoutError,
 )
 from piezod.jobs.journal import Journal
-from piezod.jobs.model import Job, JobEvent, JobRequest, Progress
-from piezod.jobs.prepare import check_request, plan_job
+from piezod.jobs.model import CalibrationSpec, Job, JobEvent, JobRequest, Progress
+from piezod.jobs.prepare import check_request, judge_job, plan_job
 from piezod.jobs.records import JobRecords
 from piezod.jobs.states import JobState
-from piezod.jobs.store import JobStore, job_of, recovery
+from piezod.jobs.store import JobStore, StoredCalibration, job_of, recovery
 from piezod.jobs.views import JobView, QueueState, RobotView
 from piezod.planning.plan import Plan, PlanStatus
 from piezod.segments import Calibration, plan_segments
@@ -60,6 +62,15 @@ from piezod.streaming import Outcome, Robot, StreamResult
 from piezod.streaming import Progress as StreamProgress
 from piezod.streaming.readiness import can_take_job, is_watchdog_fault
 from piezod.threads import in_daemon_thread
+from piezod.tracking.calibration import (
+    CalibrationFit,
+    CalibrationMove,
+    calibration_moves,
+    calibration_segments,
+    fit_calibration,
+)
+from piezod.tracking.quality import NOISE_SIGMAS, Quality
+from piezod.tracking.tracker import Measurement, Tracker
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +105,15 @@ class RobotSlot:
     worker: asyncio.Task[None] | None = None
     held: str | None = None  # why its queue is held, if it is
     recount: _Recount | None = None  # a job cut off on its board, whose count the board can still correct
+    tracker: Tracker | None = None  # where its measured position comes from
+    configured: Calibration | None = None  # the configuration's calibration, in force without a measured one
+    measured_calibration: StoredCalibration | None = None  # the measured one in force, if any
+    start_tolerance_um: float | None = None  # a job starting further from the measured robot is refused (None: ε/2)
+
+    @property
+    def checks_start(self) -> bool:
+        """Whether a job's start is checked against the measured robot (not for a robot put down at each start)."""
+        return self.tracker is not None and self.before_job is None
 
 
 @dataclass(frozen=True)
@@ -114,6 +134,7 @@ class Live:
     cancel_requested: bool = False
     progress: StreamProgress | None = None  # the latest report of a running stream
     planning: asyncio.Future[tuple[Plan, dict[str, Any]]] | None = None  # cancelled to kill the planner
+    streaming: asyncio.Future[StreamResult] | None = None  # the robot's stream: cancelled before its first segment
 
 
 class JobManager:
@@ -170,6 +191,15 @@ class JobManager:
         for name, (reason, _) in held.items():
             if name in self.slots:
                 self.slots[name].held = reason
+        for each in self.slots.values():
+            each.configured = each.robot.calibration
+        for stored in self.store.calibrations():
+            owner = self.slots.get(stored.robot)
+            if stored.active and owner is not None and owner.measured_calibration is None:
+                try:
+                    self.apply_calibration(stored.robot, stored)  # the newest active one: listed first
+                except (InputError, KeyError, TypeError) as err:  # made for another robot (a changed config)
+                    log.error("robot %s: its stored calibration %d is not used: %s", stored.robot, stored.id, err)
         now = self.clock()
         recovered = []
         for stale in self.store.stale():
@@ -234,11 +264,11 @@ class JobManager:
             raise ParameterError(
                 f"robot {request.robot} has {calibration.sectors} sectors, not {request.sectors}", field="sectors"
             )
-        if request.alpha_deg is not None and not _same_angle(request.alpha_deg, calibration.alpha_deg):
+        first = calibration.directions_deg[0]  # where sector 1 points: α, or as calibrated
+        if request.alpha_deg is not None and not _same_angle(request.alpha_deg, first):
+            where = f"{first:g}° (its calibration)" if calibration.direction_deg is not None else f"α = {first:g}°"
             raise ParameterError(
-                f"robot {request.robot}'s sector 1 points at α = {calibration.alpha_deg:g}°, "
-                f"not {request.alpha_deg:g}°",
-                field="alpha_deg",
+                f"robot {request.robot}'s sector 1 points at {where}, not {request.alpha_deg:g}°", field="alpha_deg"
             )
         if request.step_um is not None and request.step_um < request.epsilon_um:
             raise ParameterError("step_um must be at least epsilon_um", field="step_um")
@@ -273,8 +303,118 @@ class JobManager:
         """
         calibration = self.calibration_for(request)
         self.check_board_limits(request, calibration)
-        await self._compute("checking the curve", client, check_request, request, self.max_plan_legs)
+        slot = self._slot(request.robot)
+        if request.calibration is not None:
+            self._check_can_calibrate(slot, request.calibration, calibration)
+            return await in_daemon_thread(lambda: self.records.add(request, self.clock()))
+        here = self.here(request.robot) if request.start == "here" else None
+        start = await self._compute("checking the curve", client, check_request, request, self.max_plan_legs, here)
+        if request.start != "here" and slot.current is None and not self.records.queued(request.robot, limit=1):
+            self.check_at_start(slot, start, request.epsilon_um)  # else the robot moves before it starts: checked then
         return await in_daemon_thread(lambda: self.records.add(request, self.clock()))
+
+    def _check_can_calibrate(self, slot: RobotSlot, spec: CalibrationSpec, calibration: Calibration) -> None:
+        """A calibration measures with the robot's tracker, and its moves must be segments the board can take."""
+        if slot.tracker is None:
+            raise TrackerError(
+                f"robot {slot.robot.name} has no tracker: a calibration measures the robot's moves with one "
+                "(configure [robot.tracker])"
+            )
+        calibration_segments(self._moves(spec, calibration), calibration)  # ParameterError: a move too long
+
+    @staticmethod
+    def _moves(spec: CalibrationSpec, calibration: Calibration) -> list[CalibrationMove]:
+        return calibration_moves(
+            calibration.directions_deg, move_um=spec.move_um, repeats=spec.repeats, rest_s=spec.rest_s
+        )
+
+    def calibration_in_force(self, robot: str) -> tuple[Calibration, StoredCalibration | None]:
+        """The robot's calibration now, and the measured one it comes from (None: the configuration's)."""
+        slot = self._slot(robot)
+        return slot.robot.calibration, slot.measured_calibration
+
+    def apply_calibration(self, robot: str, stored: StoredCalibration | None) -> None:
+        """Put a measured calibration in force (None: the configuration's again)."""
+        slot = self._slot(robot)
+        base = slot.configured or slot.robot.calibration
+        slot.configured = base
+        if stored is None:
+            slot.robot.calibration, slot.measured_calibration = base, None
+        else:
+            document = stored.document
+            slot.robot.calibration = dataclasses.replace(
+                base, direction_deg=tuple(document["directions_deg"]), speed_um_s=tuple(document["speeds_um_s"])
+            )
+            slot.measured_calibration = stored
+        self._robot_changed(slot.robot)
+
+    def calibration_history(self, robot: str) -> list[StoredCalibration]:
+        """The robot's measured calibrations as stored, newest first (one not stored yet is not among them)."""
+        self._slot(robot)
+        return self.store.calibrations(robot)
+
+    def reset_calibration(self, robot: str) -> None:
+        """The configuration's calibration again (the measured ones stay in the history)."""
+        slot = self._slot(robot)
+        if slot.current is not None:
+            raise JobStateError(f"robot {robot} is working on job {slot.current}: reset its calibration after it")
+        self.apply_calibration(robot, None)
+        self.journal.write(f"resetting the calibration of {robot}", lambda store: store.reset_calibration(robot))
+
+    def here(self, robot: str) -> tuple[float, float]:
+        """Where the robot is: measured when its tracker has a current measurement, else estimated."""
+        slot = self._slot(robot)
+        measured = slot.tracker.current() if slot.tracker is not None else None
+        return (measured.x_um, measured.y_um) if measured is not None else slot.robot.position_um
+
+    def check_at_start(self, slot: RobotSlot, start_um: tuple[float, float], epsilon_um: float) -> None:
+        """A robot with a tracker must be measured within its start tolerance of where the job starts.
+
+        Raises:
+            NotAtStartError: it is further, with where it is and what to do about it.
+            TrackerError: its tracker has nothing current to tell.
+        """
+        if not slot.checks_start or slot.tracker is None:
+            return
+        name = slot.robot.name
+        measured = slot.tracker.current()
+        if measured is None:
+            why = slot.tracker.problem or f"nothing from {slot.tracker.source} for {_age(slot.tracker)}"
+            raise TrackerError(
+                f"robot {name}'s tracker has no current measurement ({why}): the job's start cannot be checked"
+            )
+        tolerance = slot.start_tolerance_um if slot.start_tolerance_um is not None else epsilon_um / 2
+        gap = math.dist((measured.x_um, measured.y_um), start_um)
+        if gap > tolerance:
+            raise NotAtStartError(
+                f"robot {name} is at ({measured.x_um:.4g}, {measured.y_um:.4g}) µm, the job starts at "
+                f"({start_um[0]:.4g}, {start_um[1]:.4g}), {gap:.3g} µm away (tolerance {tolerance:.3g} µm): "
+                f"move it there, zero it (`piezod zero {name}`), or use start = here"
+            )
+
+    def zero(self, robot: str) -> tuple[float, float]:
+        """Make the robot's current measured position the origin of its job frame (stored); returns the origin
+        in the tracker's frame after its rotation, scale and offset.
+
+        Raises:
+            TrackerError: no tracker, or nothing current from it. JobStateError: a job is running.
+        """
+        slot = self._slot(robot)
+        if slot.tracker is None:
+            raise TrackerError(f"robot {robot} has no tracker: there is no measured position to make the origin")
+        if slot.current is not None:
+            raise JobStateError(f"robot {robot} is working on job {slot.current}: zero it once that has ended")
+        try:
+            frame = slot.tracker.zero_here()
+        except LookupError:
+            raise TrackerError(
+                f"robot {robot}'s tracker has no current measurement ({slot.tracker.problem or _age(slot.tracker)})"
+            ) from None
+        origin, at = frame.origin_um, self.clock()
+        slot.robot.position_um = (0.0, 0.0)  # the estimate moves with the frame: it is where the robot was measured
+        self.journal.write(f"storing the origin of {robot}", lambda store: store.set_origin(robot, origin, at))
+        self._robot_changed(slot.robot)
+        return origin
 
     def announce(self, job: Job) -> None:
         """Tell watchers about an accepted job and wake its robot's queue (in the event loop's thread)."""
@@ -452,7 +592,9 @@ class JobManager:
             queue, why = "waiting", slot.robot.problem or "the robot cannot take a job now"
         else:
             queue, why = "idle", ""
-        return RobotView(slot.robot, slot.emulated, slot.current, queue, why, next_job)
+        return RobotView(
+            slot.robot, slot.emulated, slot.current, queue, why, next_job, slot.tracker, slot.measured_calibration
+        )
 
     def robot_views(self) -> list[RobotView]:
         return [self.robot_view(name) for name in self.slots]
@@ -494,7 +636,10 @@ class JobManager:
         if live.planning is not None:
             live.planning.cancel()
         if job.state in (JobState.RUNNING, JobState.PAUSED) and slot.current == job_id:
-            await slot.robot.stop(reason)
+            if slot.robot.busy:
+                await slot.robot.stop(reason)
+            elif live.streaming is not None and not live.streaming.done():
+                live.streaming.cancel()  # still preparing the board: nothing of the job has been sent
         return self.records.get(job_id)
 
     async def pause(self, job_id: int) -> Job:
@@ -569,6 +714,17 @@ class JobManager:
         self.records.get(job_id)
         return self.store.load_trace(job_id)
 
+    def samples_of(self, job_id: int) -> tuple[str, NDArray[np.float64]]:
+        """What the robot did in this job, (n, 4) rows of t, x_um, y_um, segment, and where they came from:
+        measured ("tracker", "board") if it had a tracker, else the estimate (t NaN, segment the count executed)."""
+        self.records.get(job_id)
+        source, samples = self.store.load_samples(job_id)
+        if source is not None:
+            return source, samples
+        trace = self.store.load_trace(job_id)
+        rows = np.column_stack((np.full(len(trace), np.nan), trace, np.arange(len(trace), dtype=np.float64)))
+        return "estimate", rows
+
     def plan_of(self, job_id: int) -> Plan | None:
         live = self.live.get(job_id)
         if live is not None and live.plan is not None:
@@ -608,6 +764,9 @@ class JobManager:
                     live.plan = None
 
     async def _run(self, job: Job, slot: RobotSlot) -> None:
+        if job.request.calibration is not None:
+            await self._calibrate(job, slot, job.request.calibration)
+            return
         live = self.live.setdefault(job.id, Live())
         robot = slot.robot
         self._transition(job.id, JobState.PLANNING, f"planning for robot {robot.name}")
@@ -617,8 +776,11 @@ class JobManager:
 
         try:
             calibration = self.calibration_for(job.request)  # the robot may have changed since it was accepted
+            here = self.here(robot.name) if job.request.start == "here" else None
             live.planning = asyncio.ensure_future(
-                self.planners.run(plan_job, job.request, calibration, self.max_plan_legs, on_progress=progress)
+                self.planners.run(
+                    plan_job, job.request, calibration, self.max_plan_legs, here_um=here, on_progress=progress
+                )
             )
             plan, summary = await live.planning
         except asyncio.CancelledError:
@@ -659,47 +821,189 @@ class JobManager:
             return
         live.plan = plan
         total = summary["segments"]
-        self.records.progress(job.id, Progress(segments_total=total), self.clock())
-        self._transition(job.id, JobState.READY, f"{plan.switching_points} legs, {total} segments")
-        try:
-            await robot.wait_connected()
-            robot.check_calibration(calibration)
-        except BoardError as err:
-            self._transition(job.id, JobState.FAILED, str(err))
-            return
-        if live.cancel_requested:
-            self._transition(job.id, JobState.CANCELLED, "cancelled by the user before it started")
+        if not await self._ready(job, live, calibration, total, f"{plan.switching_points} legs, {total} segments"):
             return
         if slot.before_job is not None:
             slot.before_job(plan.start_point)
-        recorder = _ProgressRecorder(self, job.id, total, live)
+        try:
+            if job.request.start != "here":
+                self.check_at_start(slot, plan.start_point, job.request.epsilon_um)
+        except (NotAtStartError, TrackerError) as err:
+            self._transition(job.id, JobState.FAILED, f"not started: {err}")
+            return
+        recorder = _ProgressRecorder(self, job.id, total, live, slot.tracker)
+        sampler = _SampleRecorder(self, job.id, slot.tracker, robot, total) if slot.tracker is not None else None
         self.records.append_trace(job.id, np.array([plan.start_point]))
         specs = plan_segments(plan, calibration)
         running = asyncio.ensure_future(
             robot.stream(specs, calibration=calibration, start_um=plan.start_point, on_progress=recorder)
         )
+        live.streaming = running
         self._transition(job.id, JobState.RUNNING, f"streaming {total} segments")
         try:
             result = await running
-        except BoardError as err:
-            self._transition(job.id, JobState.FAILED, str(err))
+        except (BoardError, asyncio.CancelledError) as err:
+            if sampler is not None:
+                sampler.stop()
+            self._not_streamed(job, err)
             return
         recorder.final(result)
+        if sampler is not None:
+            sampler.ended(result.segments_done)
         state = JobState(result.outcome.value)
+        reason = result.reason
+        if sampler is not None and self._closing:
+            sampler.stop()  # what it measured is stored; a verdict would hold the stop
+        elif sampler is not None:
+            quality = await self._judge(job, sampler, plan.end_point)
+            if quality is not None and result.outcome is Outcome.COMPLETED:  # the others say why they ended
+                reason += f"; measured: {_verdict(quality)}"
         if self.records.get(job.id).state is not state:
-            self._transition(job.id, state, result.reason)
-        log.info("job %d (%s): %s: %s", job.id, robot.name, state, result.reason)
+            self._transition(job.id, state, reason)
+        log.info("job %d (%s): %s: %s", job.id, robot.name, state, reason)
         if result.outcome in (Outcome.ESTOPPED, Outcome.FAILED, Outcome.INTERRUPTED):
             self._hold(slot, f"job {job.id} ended {state} on the robot: {result.reason}")  # the daemon's stop too
             if result.outcome is Outcome.INTERRUPTED and result.board_boot_id is not None and not self._closing:
                 slot.recount = _Recount(job.id, recorder.progress_of(result), result.reason)
                 self._recount(slot)  # the board may be reachable again already
 
+    def _not_streamed(self, job: Job, err: BaseException) -> None:
+        """The stream ended before the board had any of it: the board refused it, or it was cancelled."""
+        if isinstance(err, asyncio.CancelledError):
+            current = asyncio.current_task()
+            if current is not None and current.cancelling():
+                raise err  # the worker itself is cancelled, not just the stream
+            self._transition(job.id, JobState.CANCELLED, "cancelled by the user before its first segment")
+        else:
+            self._transition(job.id, JobState.FAILED, str(err))
+
+    async def _ready(self, job: Job, live: Live, calibration: Calibration, total: int, what: str) -> bool:
+        """The job ready with its ``total`` segments; True once its robot is connected and its board takes this
+        calibration's segments, False if the job ended meanwhile (failed, cancelled)."""
+        robot = self._slot(job.robot).robot
+        self.records.progress(job.id, Progress(segments_total=total), self.clock())
+        self._transition(job.id, JobState.READY, what)
+        try:
+            await robot.wait_connected()
+            robot.check_calibration(calibration)
+        except BoardError as err:
+            self._transition(job.id, JobState.FAILED, str(err))
+            return False
+        if live.cancel_requested:
+            self._transition(job.id, JobState.CANCELLED, "cancelled by the user before it started")
+            return False
+        return True
+
+    async def _calibrate(self, job: Job, slot: RobotSlot, spec: CalibrationSpec) -> None:
+        """A calibration job: the pattern's moves streamed as a job's segments, the tracker's samples fitted, the
+        result stored and put in force (what the planner and the segments of later jobs use)."""
+        live = self.live.setdefault(job.id, Live())
+        robot = slot.robot
+        self._transition(job.id, JobState.PLANNING, f"planning the calibration moves of robot {robot.name}")
+        try:
+            calibration = self.calibration_for(job.request)
+            self._check_can_calibrate(slot, spec, calibration)
+            specs = calibration_segments(self._moves(spec, calibration), calibration)
+        except PiezodError as err:
+            self._transition(job.id, JobState.FAILED, f"calibration not started: {err}")
+            return
+        total = len(specs)
+        moving = sum(1 for s in specs if s.amplitude_v > 0)
+        if not await self._ready(job, live, calibration, total, f"{moving} moves and their rests, {total} segments"):
+            return
+        tracker = slot.tracker
+        if tracker is None:  # checked at submission; the configuration may have changed since
+            self._transition(job.id, JobState.FAILED, f"robot {robot.name} has no tracker: nothing to calibrate with")
+            return
+        start = self.here(robot.name)
+        recorder = _ProgressRecorder(self, job.id, total, live, tracker)
+        sampler = _SampleRecorder(self, job.id, tracker, robot, total)
+        self.records.append_trace(job.id, np.array([start]))
+        await asyncio.sleep(spec.rest_s)  # the tracker sees the robot still before its first move, as after each
+        if live.cancel_requested:
+            sampler.stop()
+            self._transition(job.id, JobState.CANCELLED, "cancelled by the user before it started")
+            return
+        first_start_t = time.time()  # START follows within milliseconds; the fit finds the exact moment
+        running = asyncio.ensure_future(
+            robot.stream(iter(specs), calibration=calibration, start_um=start, on_progress=recorder)
+        )
+        live.streaming = running
+        self._transition(job.id, JobState.RUNNING, f"calibrating: {moving} moves")
+        try:
+            result = await running
+        except (BoardError, asyncio.CancelledError) as err:
+            sampler.stop()
+            self._not_streamed(job, err)
+            return
+        recorder.final(result)
+        sampler.ended(result.segments_done)
+        state = JobState(result.outcome.value)
+        if result.outcome is not Outcome.COMPLETED or self._closing:
+            sampler.stop()
+            self._transition(job.id, state, f"{result.reason}; the calibration in force is unchanged")
+            if result.outcome in (Outcome.ESTOPPED, Outcome.FAILED, Outcome.INTERRUPTED):
+                self._hold(slot, f"job {job.id} ended {state} on the robot: {result.reason}")
+            return
+        await sampler.settle()
+        samples = sampler.stop()
+        try:
+            fit: CalibrationFit = await self.planners.run(
+                fit_calibration, specs, samples[:, :3], first_start_t=first_start_t, law=calibration.law,
+                dead_time_us=calibration.dead_time_us, noise_um=sampler.noise_um, time_limit_s=self.request_timeout_s,
+            )  # fmt: skip
+        except (PiezodError, ValueError) as err:  # the data cannot support a fit; the worker died or took too long
+            self._transition(
+                job.id, JobState.FAILED, f"calibration failed: {err}; the calibration in force is unchanged"
+            )
+            return
+        at = self.clock()
+        document = {
+            "directions_deg": list(fit.directions_deg),
+            "speeds_um_s": list(fit.speeds_um_s),
+            "fit": fit.as_dict(),
+        }
+        stored = StoredCalibration(0, robot.name, at, job.id, document, True)
+        self.apply_calibration(robot.name, stored)
+        self.journal.write(
+            f"storing the calibration of {robot.name}",
+            lambda store: store.add_calibration(robot.name, document, at, job.id),
+        )
+        found = "; ".join(
+            f"sector {f.sector} at {f.direction_deg:.2f}° ± {f.direction_sigma_deg:.2f}°, "
+            f"{f.speed_um_s:.1f} ± {f.speed_sigma_um_s:.1f} µm/s"
+            for f in fit.sectors
+        )
+        self._transition(job.id, JobState.COMPLETED, f"calibrated from {len(samples)} samples: {found}; in force now")
+
+    async def _judge(
+        self, job: Job, sampler: _SampleRecorder, plan_end_um: tuple[float, float] | None
+    ) -> Quality | None:
+        """The verdict on what the tracker measured while the job ran (stored; None: nothing to judge)."""
+        await sampler.settle()  # the last measurements are exposed before the end, and arrive after it
+        samples = sampler.stop()
+        if not len(samples):
+            log.warning("job %d: its tracker measured nothing while it ran: no verdict", job.id)
+            return None
+        try:
+            quality: Quality = await self.planners.run(
+                judge_job, job.request, samples, noise_um=sampler.noise_um, source=sampler.source,
+                plan_end_um=plan_end_um, time_limit_s=self.request_timeout_s,
+            )  # fmt: skip
+        except (PiezodError, ValueError) as err:
+            log.warning("job %d: no verdict on its measured path: %s", job.id, err)
+            return None
+        self.records.set_quality(job.id, quality.as_dict())
+        return quality
+
     # --- events ------------------------------------------------------------------------------------------------
 
     def _transition(self, job_id: int, state: JobState, reason: str) -> Job:
         job = self.records.transition(job_id, state, self.clock(), reason)
-        self.bus.publish("job", job=job_id, robot=job.robot, state=str(state), reason=reason)
+        extra: dict[str, Any] = {}
+        if job.quality is not None and state.is_finished:
+            extra = {"in_tube": job.quality["in_tube"], "quality": job.quality}
+        self.bus.publish("job", job=job_id, robot=job.robot, state=str(state), reason=reason, **extra)
         return job
 
     def _hold(self, slot: RobotSlot, reason: str) -> None:
@@ -738,6 +1042,11 @@ class JobManager:
             "link_error": robot.port.last_error,
             "queue": view.queue,
             "queue_reason": view.queue_reason,
+            "tracker": (
+                {"connected": view.tracker.connected, "stale": view.tracker.stale, "problem": view.tracker.problem}
+                if view.tracker is not None
+                else None
+            ),
         }
 
     def _recount(self, slot: RobotSlot) -> None:
@@ -784,11 +1093,12 @@ class JobManager:
 class _ProgressRecorder:
     """Records a running job's progress and its trace, as the streamer reports them, and tells watchers."""
 
-    def __init__(self, manager: JobManager, job_id: int, total: int, live: Live) -> None:
+    def __init__(self, manager: JobManager, job_id: int, total: int, live: Live, tracker: Tracker | None) -> None:
         self.manager = manager
         self.job_id = job_id
         self.total = total
         self.live = live
+        self.tracker = tracker
 
     def __call__(self, progress: StreamProgress) -> None:
         self.live.progress = progress
@@ -804,9 +1114,17 @@ class _ProgressRecorder:
             segments_acked=progress.segments_acked,
             segments_done=progress.segments_done,
             leg=progress.leg,
-            position_um=list(progress.position_um),
-            position_source="estimated",  # dead reckoning from the board's executed count, not a measurement
+            estimated_position_um=list(progress.position_um),  # dead reckoning from the board's count
+            **self._measured(),
         )
+
+    def _measured(self) -> dict[str, Any]:
+        """The robot's latest measured position, for the progress event (none without a tracker)."""
+        tracker = self.tracker
+        latest = tracker.current() if tracker is not None else None
+        if latest is None:
+            return {}
+        return {"measured_position_um": [latest.x_um, latest.y_um], "measured_at": latest.t}
 
     def _progress(self, progress: StreamProgress) -> Progress:
         return Progress(
@@ -822,6 +1140,70 @@ class _ProgressRecorder:
 
     def final(self, result: StreamResult) -> None:
         self.manager.records.progress(self.job_id, self.progress_of(result), self.manager.clock())
+
+
+class _SampleRecorder:
+    """Records what the robot's tracker measures while a job runs: (t, x_um, y_um, segment in progress) rows,
+    stored a chunk at a time with the job's progress (one row of the store per chunk, not per sample)."""
+
+    #: rows kept before they are stored even without a progress report
+    CHUNK_ROWS = 512
+
+    def __init__(self, manager: JobManager, job_id: int, tracker: Tracker, robot: Robot, total: int) -> None:
+        self.manager = manager
+        self.job_id = job_id
+        self.robot = robot
+        self.tracker = tracker
+        self.noise_um = tracker.settings.noise_um
+        self.total = total
+        self.source = "board" if tracker.source == "board" else "tracker"
+        self._rows: list[tuple[float, float, float, float]] = []
+        self._all: list[NDArray[np.float64]] = []
+        self.since = tracker.clock()  # what was exposed before the job began is not the job's
+        self._segment = 0  # in progress: 0 before the first
+        self._stop = tracker.listen(self._heard)
+
+    def _heard(self, measurement: Measurement) -> None:
+        if measurement.t < self.since:
+            return
+        executed = self.robot.segments_executed  # None before the stream starts and after it ended
+        if executed is not None:
+            self._segment = min(executed + 1, self.total)
+        self._rows.append((measurement.t, measurement.x_um, measurement.y_um, float(self._segment)))
+        if len(self._rows) >= self.CHUNK_ROWS:
+            self.flush()
+
+    def ended(self, segments_done: int) -> None:
+        """The stream has ended with this many segments executed: what is measured from now on is after them."""
+        self._segment = segments_done
+
+    def flush(self) -> None:
+        if self._rows:
+            rows, self._rows = np.array(self._rows, dtype=np.float64), []
+            self._all.append(rows)
+            self.manager.records.append_samples(self.job_id, self.source, rows)
+
+    async def settle(self) -> None:
+        """Wait for the measurements exposed up to now: the tracker's latency and one more."""
+        await asyncio.sleep(min(self.tracker.settings.latency_s * 2 + 0.02, 1.0))
+
+    def stop(self) -> NDArray[np.float64]:
+        """Stop listening; every row recorded (all stored, or handed to the journal)."""
+        self._stop()
+        self.flush()
+        return np.concatenate(self._all) if self._all else np.empty((0, 4))
+
+
+def _verdict(quality: Quality) -> str:
+    limit = quality.epsilon_um + NOISE_SIGMAS * quality.noise_um
+    if quality.in_tube:
+        return f"in the tube (max deviation {quality.max_deviation_um:.3g} µm)"
+    return f"LEFT THE TUBE (max deviation {quality.max_deviation_um:.3g} µm, more than ε + 3σ = {limit:.3g} µm)"
+
+
+def _age(tracker: Tracker) -> str:
+    age = tracker.age_s()
+    return "ever" if age is None else f"{age:.1f} s"
 
 
 def _matching(

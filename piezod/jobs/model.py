@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from firmware_protocol import MAX_AMPLITUDE_V, MAX_FREQUENCY_HZ
 from piezod.errors import JobError
@@ -88,35 +88,67 @@ CurveSpec = Annotated[
 ]
 
 
+class CalibrationSpec(_Body):
+    """A calibration job: each sector driven for short moves, in turn, repeated, the robot still between them;
+    its tracker's samples give each sector's true direction and speed (``piezod.tracking.calibration``)."""
+
+    move_um: float = Field(default=10.0, gt=0, le=10_000, description="each move's nominal length")
+    repeats: int = Field(default=4, ge=1, le=50, description="rounds of one move per sector")
+    rest_s: float = Field(default=0.2, ge=0.1, le=10, description="the robot still after each move")
+
+
 class JobRequest(_Body):
     """What a user submits: a robot, a curve and how closely to follow it. Lengths in µm.
 
     α and the sector count belong to the robot (its calibration); give them only to have
     the daemon check that the robot is the one you planned for. Amplitude and frequency
-    default to the robot's calibration.
+    default to the robot's calibration. A calibration job has ``calibration`` instead of a curve
+    (POST /v1/robots/{name}/calibrate makes one).
     """
 
     robot: str = Field(min_length=1, max_length=64, examples=["emulated"])
-    curve: CurveSpec
+    curve: CurveSpec | None = None
+    calibration: CalibrationSpec | None = Field(default=None, description="a calibration job: no curve")
     epsilon_um: float = Field(default=0.1, gt=0, le=1e6, description="the tube's half-width ε")
     step_um: float | None = Field(default=None, gt=0, le=1e6, description="look-ahead s ≥ ε (default ε)")
-    start: Literal["lower", "upper", "curve"] | Point = "lower"
+    start: Literal["lower", "upper", "curve", "here"] | Point = Field(
+        default="lower",
+        description="lower (on g**), upper (on g*), curve, here (where the robot is measured, else estimated, when "
+        "the job starts: inside the tube) or [x, y]",
+    )
     alpha_deg: float | None = Field(default=None, ge=-3600, le=3600)
     sectors: int | None = Field(default=None, ge=MIN_SECTORS, le=MAX_SECTORS)
     amplitude_v: float | None = Field(default=None, gt=0, le=MAX_AMPLITUDE_V, description="default: the robot's")
     frequency_hz: int | None = Field(default=None, ge=1, le=MAX_FREQUENCY_HZ, description="default: the robot's")
     name: str | None = Field(default=None, max_length=200, description="a label for people")
 
+    @model_validator(mode="after")
+    def _curve_or_calibration(self) -> JobRequest:
+        if (self.curve is None) == (self.calibration is None):
+            raise ValueError("a job has a curve, or is a calibration (POST /v1/robots/{name}/calibrate): one of them")
+        return self
+
+    @property
+    def path(self) -> CurveSpec:
+        """The curve of a job that follows one (JobError for a calibration job)."""
+        if self.curve is None:
+            raise JobError("a calibration job has no curve")
+        return self.curve
+
     def build_curve(self) -> Curve:
         """The curve object; raises ExpressionError or CurveError for a curve the planner cannot use."""
-        return self.curve.build()
+        return self.path.build()
 
     def start_spec(self) -> str | tuple[float, float]:
         return self.start if isinstance(self.start, str) else (self.start[0], self.start[1])
 
     def brief(self) -> RequestBrief:
-        kind = "polyline" if self.curve.kind == "points" else self.curve.kind
-        return RequestBrief(self.name, kind, self.curve.describe(), self.epsilon_um)
+        c = self.calibration
+        if c is not None:
+            what = f"calibration: {c.repeats} rounds of a {c.move_um:g} µm move per sector, {c.rest_s:g} s rests"
+            return RequestBrief(self.name, "calibration", what, self.epsilon_um)
+        kind = "polyline" if self.path.kind == "points" else self.path.kind
+        return RequestBrief(self.name, kind, self.path.describe(), self.epsilon_um)
 
 
 # --- the record --------------------------------------------------------------------------------------
@@ -157,7 +189,7 @@ class RequestBrief:
     """What a listing shows of a request: small, whatever the curve (a polyline may hold 10⁵ waypoints)."""
 
     name: str | None
-    curve_kind: str  # function, parametric or polyline
+    curve_kind: str  # function, parametric, polyline, or calibration (a calibration job)
     curve: str  # one line with its units: "y = sin(x), x from -3.14 to 3.14 µm"
     epsilon_um: float
 
@@ -180,6 +212,7 @@ class Job:
     reason: str = ""  # why it is in its state (the last transition's reason)
     progress: Progress = field(default_factory=Progress)
     plan_summary: dict[str, Any] | None = None  # status, switching points, length, duration, end point
+    quality: dict[str, Any] | None = None  # the verdict on the measured path (piezod.tracking.quality), once it ran
     request_json: str | None = None  # the request as stored; None where a listing left it out
 
     @cached_property

@@ -6,24 +6,30 @@ return plain, picklable data and touch nothing else.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from piezod.errors import CurveError, ExpressionError, ParameterError
+from piezod.errors import CurveError, ExpressionError, ParameterError, PlanningError
 from piezod.jobs.model import JobRequest, ParametricCurveSpec
 from piezod.planning.curves import Curve, CurveSamples, sample_curve
 from piezod.planning.expressions import parse
 from piezod.planning.plan import Plan, PlanStatus
 from piezod.planning.switching_leg import plan_switching_legs
+from piezod.planning.tube import certain_excursion
 from piezod.segments import Calibration, ShortLeg, check_plan_fits, plan_segments, summarise
+from piezod.tracking.quality import Quality, assess
 
 _SHORT_LEGS_LISTED = 100  # the first ones, with their count: enough to see where, small enough to store
 
 
-def check_curve(request: JobRequest, max_plan_legs: int) -> Curve:
+def check_curve(request: JobRequest, max_plan_legs: int, here_um: tuple[float, float] | None = None) -> Curve:
     """The request's curve, sampled over its whole range: what can be known about it before planning.
+
+    ``here_um`` is where the robot is, for a request that starts ``"here"``.
 
     Raises:
         ExpressionError, CurveError: the curve cannot be parsed, is undefined or is not smooth
@@ -48,20 +54,47 @@ def check_curve(request: JobRequest, max_plan_legs: int) -> Curve:
             "use a larger ε or plan it in pieces",
             field="epsilon_um",
         )
-    if not isinstance(request.start, str):
-        gap = float(np.min(np.hypot(samples.x - request.start[0], samples.y - request.start[1])))
+    start = start_of(request, here_um)
+    if isinstance(start, tuple):
+        gap = float(np.min(np.hypot(samples.x - start[0], samples.y - start[1])))
         if gap > request.epsilon_um * 1.01 + _max_spacing(samples):
+            what = "the robot is at" if request.start == "here" else "the start point"
             raise ParameterError(
-                f"the start point ({request.start[0]:g}, {request.start[1]:g}) is outside the tube: it is about "
-                f"{gap:.6g} µm from the curve, more than ε = {request.epsilon_um:g}",
+                f"{what} ({start[0]:g}, {start[1]:g}), outside the tube: about {gap:.6g} µm from the curve, "
+                f"more than ε = {request.epsilon_um:g}",
                 field="start",
             )
     return curve
 
 
-def check_request(request: JobRequest, max_plan_legs: int) -> None:
-    """``check_curve`` for a worker process: the curve itself does not pickle, so nothing is returned."""
-    check_curve(request, max_plan_legs)
+def start_of(request: JobRequest, here_um: tuple[float, float] | None) -> str | tuple[float, float]:
+    """The planner's start: the request's, with ``"here"`` made the robot's position."""
+    if request.start != "here":
+        return request.start_spec()
+    if here_um is None:
+        raise ParameterError("start 'here' needs the robot's position, and it has none", field="start")
+    return (float(here_um[0]), float(here_um[1]))
+
+
+def check_request(
+    request: JobRequest, max_plan_legs: int, here_um: tuple[float, float] | None = None
+) -> tuple[float, float]:
+    """``check_curve`` for a worker process (the curve itself does not pickle): the point the job starts at."""
+    curve = check_curve(request, max_plan_legs, here_um)
+    return start_point(curve, request.epsilon_um, start_of(request, here_um))
+
+
+def start_point(curve: Curve, epsilon: float, start: str | tuple[float, float]) -> tuple[float, float]:
+    """Where a plan from ``start`` begins, as ``plan_switching_legs`` places it: on the curve, on g* or g** at
+    the curve's start, or the point given."""
+    if isinstance(start, tuple):
+        return start
+    x, y, dx, dy = curve.point_at(curve.q_start)
+    if start == "curve":
+        return (x, y)
+    side = curve.upper_side * (1 if start == "upper" else -1)  # +1: left of the direction of travel
+    norm = math.hypot(dx, dy)
+    return (x - side * epsilon * dy / norm, y + side * epsilon * dx / norm)
 
 
 def plan_job(
@@ -70,29 +103,65 @@ def plan_job(
     max_plan_legs: int,
     *,
     check: bool = False,
+    here_um: tuple[float, float] | None = None,
     on_progress: Callable[[float], None] | None = None,
 ) -> tuple[Plan, dict[str, Any]]:
     """The plan of a request for a robot of this calibration, and its summary (segments, duration, end).
 
-    With ``check``, the curve is checked first (see ``check_curve``). The planner stops one leg past
+    With ``check``, the curve is checked first (see ``check_curve``); ``here_um`` is where the
+    robot is, for a request that starts ``"here"`` (then always checked). The planner stops one leg past
     ``max_plan_legs``, so that a plan over the limit costs no more than the limit.
 
     Raises:
         InputError: see ``check_curve``; BoardLimitError: a leg the board cannot take.
     """
-    curve = check_curve(request, max_plan_legs) if check else request.build_curve()
+    curve = check_curve(request, max_plan_legs, here_um) if check or here_um is not None else request.build_curve()
     plan = plan_switching_legs(
         curve,
         epsilon=request.epsilon_um,
         alpha_deg=calibration.alpha_deg,
         sectors=calibration.sectors,
-        start=request.start_spec(),
+        start=start_of(request, here_um),
         step=request.step_um,
         max_legs=max_plan_legs + 1,
         on_progress=on_progress,
+        directions_deg=calibration.direction_deg,
     )
     check_plan_fits(plan, calibration)
+    if plan.status is PlanStatus.REACHED:
+        check_plan_in_tube(curve, plan)
     return plan, summarise_plan(plan, calibration)
+
+
+def check_plan_in_tube(curve: Curve, plan: Plan) -> None:
+    """An independent tube check on every plan a robot is to drive (the quick one: the exact ``check_path``
+    costs a minute for 10⁵ legs): a planner's defect must not become a robot's excursion.
+
+    Raises:
+        PlanningError: a leg strays further than ε from the curve (with where and how far).
+    """
+    found = certain_excursion(curve, plan.starts, plan.ends, plan.settings.epsilon)
+    if found is not None:
+        raise PlanningError(
+            f"the plan leaves the tube: leg {found.leg} strays at least {found.distance_at_least:.6g} µm from the "
+            f"curve, more than ε = {plan.settings.epsilon:g} µm (a defect of the planner for these sector "
+            "directions); nothing was sent"
+        )
+
+
+def judge_job(
+    request: JobRequest,
+    samples: NDArray[np.float64],
+    *,
+    noise_um: float,
+    source: str,
+    plan_end_um: tuple[float, float] | None = None,
+) -> Quality:
+    """The verdict on a job's measured samples (n, 4: t, x_um, y_um, segment) against its curve and ε."""
+    quality, _ = assess(
+        request.build_curve(), request.epsilon_um, samples, noise_um=noise_um, source=source, plan_end_um=plan_end_um
+    )
+    return quality
 
 
 def summarise_plan(plan: Plan, calibration: Calibration) -> dict[str, Any]:

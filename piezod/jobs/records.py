@@ -108,6 +108,19 @@ class JobRecords:
             f"appending to the trace of job {job_id}", lambda store: store.append_trace(job_id, points), job_id=job_id
         )
 
+    def append_samples(self, job_id: int, source: str, samples: NDArray[np.float64]) -> None:
+        rows = np.array(samples, dtype=np.float64)
+        self.journal.write(
+            f"appending to the samples of job {job_id}",
+            lambda store: store.append_samples(job_id, source, rows),
+            job_id=job_id,
+        )
+
+    def set_quality(self, job_id: int, quality: dict[str, Any]) -> Job:
+        changed = dataclasses.replace(self.get(job_id), quality=quality)
+        self._change(changed, f"storing the verdict on job {job_id}", lambda store: store.set_quality(job_id, quality))
+        return changed
+
     def save_plan(self, job_id: int, plan: Plan, summary: dict[str, Any]) -> None:
         job = self.get(job_id)
         self._plans[job_id] = plan

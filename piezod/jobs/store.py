@@ -32,7 +32,7 @@ from piezod.jobs.states import FINISHED, JobState, check_transition
 from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule
 
 #: the schema this code writes, kept in ``PRAGMA user_version``; bump it with a migration (``_migrate``)
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 #: how long a read waits for a lock held elsewhere; a write waits less, since the journal tries it again anyway
 BUSY_TIMEOUT_MS = 5_000
 WRITE_BUSY_TIMEOUT_MS = 250
@@ -55,7 +55,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     plan_summary TEXT,
     board_boot_id INTEGER,  -- the board's boot and sequence number of the last segment it executed,
     board_done_seq INTEGER, -- so that its own count can correct ours after a restart (schema 2)
-    brief TEXT              -- what listings show of the request, so that they never read it (schema 2)
+    brief TEXT,             -- what listings show of the request, so that they never read it (schema 2)
+    quality TEXT            -- the verdict on the measured path, JSON (schema 3)
 );
 CREATE INDEX IF NOT EXISTS jobs_robot_state ON jobs (robot, state);
 CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state);
@@ -84,6 +85,28 @@ CREATE TABLE IF NOT EXISTS traces (
     points BLOB NOT NULL  -- (k, 2) little-endian float64, row-major
 );
 CREATE INDEX IF NOT EXISTS traces_job ON traces (job_id, id);
+CREATE TABLE IF NOT EXISTS samples (  -- schema 3: positions measured while the job ran
+    id INTEGER PRIMARY KEY,
+    job_id INTEGER NOT NULL REFERENCES jobs (id) ON DELETE CASCADE,
+    source TEXT NOT NULL,  -- "tracker" or "board"
+    points BLOB NOT NULL   -- (k, 4) little-endian float64, row-major: t (Unix s), x_um, y_um, segment
+);
+CREATE INDEX IF NOT EXISTS samples_job ON samples (job_id, id);
+CREATE TABLE IF NOT EXISTS calibrations (  -- schema 3: robots' measured calibrations, the active one in force
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot TEXT NOT NULL,
+    at REAL NOT NULL,
+    job_id INTEGER,          -- the calibration job that measured it
+    document TEXT NOT NULL,  -- JSON: directions, speeds and their uncertainties (piezod.tracking.calibration)
+    active INTEGER NOT NULL  -- 1: in force until reset or replaced
+);
+CREATE INDEX IF NOT EXISTS calibrations_robot ON calibrations (robot, id);
+CREATE TABLE IF NOT EXISTS robot_frames (  -- schema 3: the job frame's origin, set by zeroing the robot
+    name TEXT PRIMARY KEY,
+    origin_x_um REAL NOT NULL,
+    origin_y_um REAL NOT NULL,
+    at REAL NOT NULL
+);
 CREATE TABLE IF NOT EXISTS counters (  -- schema 2: event ids reserved in blocks, unique across restarts
     name TEXT PRIMARY KEY,
     value INTEGER NOT NULL
@@ -95,11 +118,11 @@ CREATE TABLE IF NOT EXISTS robots (  -- schema 2: a robot's queue held after an 
 );
 """
 #: columns added to tables that an older schema created already
-_ADDED_COLUMNS = {"jobs": {"board_boot_id": "INTEGER", "board_done_seq": "INTEGER", "brief": "TEXT"}}
+_ADDED_COLUMNS = {"jobs": {"board_boot_id": "INTEGER", "board_done_seq": "INTEGER", "brief": "TEXT", "quality": "TEXT"}}
 #: a job's columns but its request, for listings (a request may be megabytes)
 _LISTED = (
     "id, robot, state, reason, created_at, updated_at, segments_total, segments_sent, segments_done, legs_done, "
-    "position_x_um, position_y_um, plan_summary, board_boot_id, board_done_seq, brief"
+    "position_x_um, position_y_um, plan_summary, board_boot_id, board_done_seq, brief, quality"
 )
 
 _TRACE_DTYPE = np.dtype("<f8")
@@ -522,6 +545,83 @@ class JobStore:
         flat = np.frombuffer(b"".join(chunks), dtype=_TRACE_DTYPE)
         return flat.astype(np.float64).reshape(-1, 2)
 
+    def append_samples(self, job_id: int, source: str, samples: NDArray[np.float64]) -> None:
+        """Appends (k, 4) measured samples (t, x_um, y_um, segment) as one chunk (one row per call, not per sample)."""
+        rows = np.asarray(samples, dtype=_TRACE_DTYPE)
+        if rows.size == 0:
+            return
+        if rows.ndim != 2 or rows.shape[1] != 4:
+            raise ValueError(f"a chunk of samples must have shape (k, 4), not {rows.shape}")
+        with self._write(f"appending to the samples of job {job_id}") as conn:
+            _require_job(conn, job_id)
+            conn.execute(
+                "INSERT INTO samples (job_id, source, points) VALUES (?, ?, ?)",
+                (job_id, source, rows.tobytes(order="C")),
+            )
+
+    def load_samples(self, job_id: int) -> tuple[str | None, NDArray[np.float64]]:
+        """The job's measured samples in the order appended, (n, 4), and their source (None: there are none)."""
+        with self._read(f"loading the samples of job {job_id}") as conn:
+            _require_job(conn, job_id)
+            rows = conn.execute("SELECT source, points FROM samples WHERE job_id = ? ORDER BY id", (job_id,)).fetchall()
+        flat = np.frombuffer(b"".join(row[1] for row in rows), dtype=_TRACE_DTYPE)
+        return (str(rows[0][0]) if rows else None), flat.astype(np.float64).reshape(-1, 4)
+
+    def set_quality(self, job_id: int, quality: dict[str, Any]) -> None:
+        document = json.dumps(quality, allow_nan=False)
+        with self._write(f"storing the verdict on job {job_id}") as conn:
+            if conn.execute("UPDATE jobs SET quality = ? WHERE id = ?", (document, job_id)).rowcount == 0:
+                raise JobNotFoundError(f"no job {job_id}")
+
+    # --- robots' calibrations --------------------------------------------------------------------------
+
+    def add_calibration(self, robot: str, document: dict[str, Any], at: float, job_id: int | None) -> int:
+        """Store a measured calibration as the robot's active one (the one before stays in its history)."""
+        text = json.dumps(document, allow_nan=False)
+        with self._write(f"storing a calibration of {robot}") as conn:
+            conn.execute("UPDATE calibrations SET active = 0 WHERE robot = ?", (robot,))
+            cursor = conn.execute(
+                "INSERT INTO calibrations (robot, at, job_id, document, active) VALUES (?, ?, ?, ?, 1)",
+                (robot, at, job_id, text),
+            )
+            return int(cursor.lastrowid or 0)
+
+    def reset_calibration(self, robot: str) -> None:
+        """No measured calibration in force: the configuration's again."""
+        with self._write(f"resetting the calibration of {robot}") as conn:
+            conn.execute("UPDATE calibrations SET active = 0 WHERE robot = ?", (robot,))
+
+    def calibrations(self, robot: str | None = None) -> list[StoredCalibration]:
+        """Robots' measured calibrations, newest first."""
+        where, params = ("WHERE robot = ?", (robot,)) if robot is not None else ("", ())
+        with self._read("reading calibrations") as conn:
+            rows = conn.execute(
+                f"SELECT id, robot, at, job_id, document, active FROM calibrations {where} ORDER BY id DESC", params
+            ).fetchall()
+        return [StoredCalibration(int(r[0]), str(r[1]), float(r[2]), r[3], json.loads(r[4]), bool(r[5])) for r in rows]
+
+    # --- robots' frames ---------------------------------------------------------------------------------
+
+    def set_origin(self, robot: str, origin_um: tuple[float, float], at: float) -> None:
+        with self._write(f"storing the origin of {robot}") as conn:
+            conn.execute("INSERT OR REPLACE INTO robot_frames VALUES (?, ?, ?, ?)", (robot, *origin_um, at))
+
+    def origins(self) -> dict[str, tuple[tuple[float, float], float]]:
+        """Each zeroed robot's job-frame origin (in its tracker's frame after rotation, scale, offset) and when."""
+        with self._read("reading the robots' origins") as conn:
+            rows = conn.execute("SELECT name, origin_x_um, origin_y_um, at FROM robot_frames").fetchall()
+        return {str(r[0]): ((float(r[1]), float(r[2])), float(r[3])) for r in rows}
+
+
+@dataclasses.dataclass(frozen=True)
+class StoredCalibration:
+    id: int
+    robot: str
+    at: float  # Unix s
+    job_id: int | None  # the calibration job that measured it
+    document: dict[str, Any]
+    active: bool
+
 
 # --- helpers that run inside a transaction or read --------------------------------------------------
 
@@ -644,4 +744,5 @@ def job_of(row: sqlite3.Row) -> Job:
             board_done_seq=row["board_done_seq"],
         ),
         plan_summary=json.loads(row["plan_summary"]) if row["plan_summary"] is not None else None,
+        quality=json.loads(row["quality"]) if row["quality"] is not None else None,
     )

@@ -10,8 +10,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 from piezod.jobs.model import Job
+from piezod.jobs.store import StoredCalibration
 from piezod.streaming import Progress as StreamProgress
 from piezod.streaming import Robot
+from piezod.tracking.tracker import Tracker
 
 
 @dataclass(frozen=True)
@@ -39,3 +41,5 @@ class RobotView:
     queue: QueueState = "idle"
     queue_reason: str = ""
     next_job: int | None = None  # the queued job that would start next
+    tracker: Tracker | None = None  # its position source
+    measured_calibration: StoredCalibration | None = None  # the measured calibration in force, if any

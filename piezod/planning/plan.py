@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from piezod.errors import PlanningError
-from piezod.planning.sectors import sector_angles_deg
+from piezod.planning.sectors import check_directions_deg, sector_angles_deg
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -60,7 +60,11 @@ class Leg:
 
 @dataclass(frozen=True)
 class PlanSettings:
-    """The method's parameters a plan was made with."""
+    """The method's parameters a plan was made with.
+
+    Stored as JSON (``dataclasses.asdict``) and read back with ``PlanSettings(**fields)``:
+    rows from before ``directions_deg`` lack it, and JSON gives it back as a list.
+    """
 
     method: str
     epsilon: float
@@ -68,9 +72,15 @@ class PlanSettings:
     sectors: int
     step: float
     start: str  # "lower", "upper", "curve" or "x,y"
+    directions_deg: tuple[float, ...] | None = None  # calibrated γ_1 … γ_m; None: the even spread from α
+
+    def __post_init__(self) -> None:
+        if self.directions_deg is not None:
+            directions = check_directions_deg(self.directions_deg, self.sectors)
+            object.__setattr__(self, "directions_deg", directions)
 
     def sector_angles_deg(self) -> tuple[float, ...]:
-        return sector_angles_deg(self.alpha_deg, self.sectors)
+        return sector_angles_deg(self.alpha_deg, self.sectors, self.directions_deg)
 
 
 @dataclass(frozen=True, eq=False)
@@ -161,6 +171,7 @@ class Plan:
             "epsilon": self.settings.epsilon,
             "alpha_deg": self.settings.alpha_deg,
             "sectors": self.settings.sectors,
+            "sector_angles_deg": list(self.settings.sector_angles_deg()),
             "step": self.settings.step,
             "start": self.settings.start,
             "curve": self.curve,

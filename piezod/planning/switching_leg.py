@@ -5,9 +5,11 @@ curves g* = C + εN and g** = C - εN (eqs. 1-3) joined at each end by a half
 circle of radius ε. From the current position every sector j offers one
 candidate leg, along γ_j to the ray's first exit from the tube (eqs. 13-15, with
 direction vectors instead of tan γ_j); the paper's conditions pick one (eqs.
-6-7, 10-12, 16-17). Exits are located on a dense sampling of the offset curves
-in a window around the robot, vectorised over the sectors, and the chosen one is
-then refined on the exact curve, so every leg ends on the true boundary.
+6-7, 10-12, 16-17). Each rule takes its signs from each γ_j alone, so the γ_j may
+be eq. (5)'s even spread from α or any directions a calibration measured. Exits
+are located on a dense sampling of the offset curves in a window around the
+robot, vectorised over the sectors, and the chosen one is then refined on the
+exact curve, so every leg ends on the true boundary.
 
 Pure: numpy in, a Plan out; no I/O, no global state.
 """
@@ -27,7 +29,7 @@ from scipy.optimize import minimize_scalar
 from piezod.errors import ParameterError
 from piezod.planning.curves import Curve, CurveSamples, sample_curve
 from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule, direction_sign
-from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
+from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS, check_directions_deg
 from piezod.validation import finite_number
 
 FloatArray = NDArray[np.float64]
@@ -40,10 +42,19 @@ ZERO_ROOT_FRACTION = 1e-9
 #: almost tangent to its own boundary, or where an offset curve crosses itself (ε beyond a
 #: radius of curvature) and its other branch passes through the robot
 MIN_LEG_FRACTION = 1e-6
+#: a leg's middle may lie this fraction of ε beyond the tube (round-off in eq. 9's foot point)
+INSIDE_TOLERANCE = 1e-7
 #: legs without new progress along the curve before the plan is declared a loop
 STALL_LEGS = 200
 #: samples per ε of arc length on the offset curves
 SAMPLES_PER_EPSILON = 4
+#: a sector's direction this close to an axis counts as on it for every sign rule (eqs. 11,
+#: 12, 16, 17). The paper's inclusive boundaries put a direction exactly on an axis on the
+#: side that keeps it usable (90° moves right, 180° up), but a measured direction is only
+#: known to ~0.05°: a sector calibrated at 90.01° would otherwise count as moving left and
+#: be refused the right branch of y = x² that it climbs. Ten times that uncertainty, and far
+#: below any spacing of sectors that span the plane.
+AXIS_TOLERANCE_DEG = 0.5
 
 StartSpec = str | tuple[float, float] | Sequence[float]
 
@@ -91,6 +102,19 @@ _SIDES = (1.0, -1.0)  # offset rows: +1 left of travel, -1 right
 _CAP_ROW = -1  # the row of an exit through an end cap; its k is the cap (0 start, 1 end)
 
 
+def _rule_angle_deg(gamma_deg: float) -> float:
+    """γ_j as the sign rules see it: the axis itself when γ_j is within AXIS_TOLERANCE_DEG of one.
+
+    Only the rules' decisions use it; the rays keep the measured direction. On the near side
+    of an axis the signs are the axis's anyway, so snapping changes only directions past it.
+    """
+    g = gamma_deg % 360.0
+    for axis_deg in (0.0, 90.0, 180.0, 270.0, 360.0):
+        if abs(g - axis_deg) <= AXIS_TOLERANCE_DEG:
+            return axis_deg % 360.0
+    return g
+
+
 def _paper_signs(gamma_deg: float) -> tuple[int, int]:
     """Eqs. (11)-(12): the actuator's x and y directions from its angle γ_j."""
     g = gamma_deg % 360.0
@@ -105,20 +129,22 @@ def plan_switching_legs(
     *,
     epsilon: float,
     alpha_deg: float,
-    sectors: int = 3,
+    sectors: int | None = None,
     start: StartSpec = "lower",
     step: float | None = None,
     max_legs: int | None = None,
     samples: CurveSamples | None = None,
     on_progress: Callable[[float], None] | None = None,
+    directions_deg: Sequence[float] | None = None,
 ) -> Plan:
     """Plan legs that follow ``curve`` within ``epsilon`` by the paper's method.
 
     Args:
         curve: the curve, travelled towards increasing internal parameter.
         epsilon: the tube's half-width ε (> 0), in the curve's units.
-        alpha_deg: α, the angle of sector 1 to the x axis.
-        sectors: m, from 2 to 12; γ_j = α + (360°/m)(j - 1).
+        alpha_deg: α, the angle of sector 1 to the x axis; unused for the angles when
+            ``directions_deg`` is given, but kept in the plan's settings.
+        sectors: m, from 2 to 12; by default 3, or as many as ``directions_deg``.
         start: ``"lower"`` (on g**, the default, which reproduces Table 1),
             ``"upper"`` (on g*), ``"curve"``, or an ``(x, y)`` point inside the tube.
         step: the look-ahead s ≥ ε of eq. (10); defaults to ε. In x for ``y = f(x)``,
@@ -126,6 +152,8 @@ def plan_switching_legs(
         max_legs: bound on the number of legs; by default generous for the curve's length.
         samples: ``sample_curve(curve, ε/4)`` if already made (a plan sweep reuses it).
         on_progress: called now and then with the fraction of the curve covered.
+        directions_deg: γ_1 … γ_m as a calibration measured them, one per sector, positively
+            spanning the plane; by default the even spread γ_j = α + (360°/m)(j - 1) of eq. (5).
 
     Returns:
         The plan; its status is ``reached``, ``stuck`` or ``loop`` with the reason.
@@ -134,10 +162,12 @@ def plan_switching_legs(
         ParameterError: a parameter out of range.
         CurveError, PlanningError: from sampling the curve.
     """
-    epsilon, alpha_deg, sectors, step, start_label = _check_parameters(epsilon, alpha_deg, sectors, step, start)
+    epsilon, alpha_deg, sectors, step, start_label, directions = _check_parameters(
+        epsilon, alpha_deg, sectors, step, start, directions_deg
+    )
     if samples is None:
         samples = sample_curve(curve, epsilon / SAMPLES_PER_EPSILON)
-    settings = PlanSettings("switching-leg", epsilon, alpha_deg, sectors, step, start_label)
+    settings = PlanSettings("switching-leg", epsilon, alpha_deg, sectors, step, start_label, directions)
     planner = _Planner(samples, settings)
     if max_legs is None:
         max_legs = int(min(1000.0 * samples.length / epsilon + 1000.0, 50_000_000))
@@ -145,8 +175,13 @@ def plan_switching_legs(
 
 
 def _check_parameters(
-    epsilon: float, alpha_deg: float, sectors: int, step: float | None, start: StartSpec
-) -> tuple[float, float, int, float, str]:
+    epsilon: float,
+    alpha_deg: float,
+    sectors: int | None,
+    step: float | None,
+    start: StartSpec,
+    directions_deg: Sequence[float] | None,
+) -> tuple[float, float, int, float, str, tuple[float, ...] | None]:
     def number(value: object, name: str) -> float:
         return finite_number(value, name, ParameterError)
 
@@ -154,10 +189,13 @@ def _check_parameters(
     if eps <= 0:
         raise ParameterError(f"epsilon must be > 0, not {eps:g}", field="epsilon")
     alpha = number(alpha_deg, "alpha")
+    if sectors is None:
+        sectors = 3 if directions_deg is None else len(check_directions_deg(directions_deg))
     if isinstance(sectors, bool) or not isinstance(sectors, int | np.integer):
         raise ParameterError(f"sectors must be an integer, not {sectors!r}", field="sectors")
     if not MIN_SECTORS <= int(sectors) <= MAX_SECTORS:
         raise ParameterError(f"sectors must be from {MIN_SECTORS} to {MAX_SECTORS}, not {sectors}", field="sectors")
+    directions = None if directions_deg is None else check_directions_deg(directions_deg, int(sectors))
     s = eps if step is None else number(step, "step")
     if s < eps * (1 - 1e-12):
         raise ParameterError(f"the look-ahead step must be ≥ ε = {eps:g} (eq. 10), not {s:g}", field="step")
@@ -173,7 +211,7 @@ def _check_parameters(
             raise ParameterError(f"a start point needs 2 coordinates, not {len(point)}", field="start")
         sx, sy = (number(v, "start") for v in point)
         label = f"{sx:.12g},{sy:.12g}"
-    return eps, alpha, int(sectors), s, label
+    return eps, alpha, int(sectors), s, label, directions
 
 
 class _Planner:
@@ -214,13 +252,19 @@ class _Planner:
         self.q_start, self.q_end = self.curve.q_start, self.curve.q_end
         self.q_tolerance = 1e-12 * max(1.0, abs(self.q_start), abs(self.q_end))
         self.caps = tuple(self._cap(q, outward) for q, outward in ((self.q_start, -1.0), (self.q_end, 1.0)))
-        gammas = settings.sector_angles_deg()
+        gammas = settings.sector_angles_deg()  # eq. (5), or the calibrated directions
         self.units = np.array([(math.cos(math.radians(g)), math.sin(math.radians(g))) for g in gammas])
         self.unit_list = [(float(ux), float(uy)) for ux, uy in self.units]
-        self.actuator_signs = [_paper_signs(g) for g in gammas]
+        # The sign rules see a direction near an axis as on it (AXIS_TOLERANCE_DEG), the
+        # actuator's signs and its legs' alike, so that the two still agree.
+        rule_angles_deg = [_rule_angle_deg(g) for g in gammas]
+        self.actuator_signs = [_paper_signs(g) for g in rule_angles_deg]
         # eqs. (16)-(17) for a leg along γ_j; equal to eqs. (11)-(12), so condition 1 only
         # rejects what a line (eq. 13) would offer behind the robot, which a ray never does.
-        self.leg_signs = [(direction_sign(ux), direction_sign(uy)) for ux, uy in self.unit_list]
+        self.leg_signs = [
+            (direction_sign(math.cos(math.radians(g))), direction_sign(math.sin(math.radians(g))))
+            for g in rule_angles_deg
+        ]
         self.t_min = ZERO_ROOT_FRACTION * eps
         self.min_leg = MIN_LEG_FRACTION * eps
         self._projectors: dict[tuple[int, ...], FloatArray] = {}
@@ -378,11 +422,36 @@ class _Planner:
             new_state = self._land(state, ray, ex)
             ux, uy = self.unit_list[ray]
             if new_state is not None and (new_state.x - state.x) * ux + (new_state.y - state.y) * uy > self.min_leg:
+                retried = any(excluded_ray == ray for excluded_ray, _, _ in excluded)
+                suspect = retried or self._enters(new_state, ux, uy)
+                if suspect and not self._inside_between(state, new_state):
+                    # The ray is outside the tube before this crossing: it left at once, through
+                    # an exit too short to be a leg (decision 2), and here it comes back in.
+                    rays = [j for j in rays if j != ray]
+                    if not rays:
+                        return None
+                    continue
                 return ray, rule, new_state
             # On the exact curve the exit is not ahead of the robot: a dip the curve does not
             # have, the robot's own crossing, or one just behind it that sampling put ahead.
             excluded.add((ray, ex.row, ex.k))
         return None
+
+    def _enters(self, landed: _State, ux: float, uy: float) -> bool:
+        """Whether a ray along (ux, uy) crosses into the tube where it lands, not out of it."""
+        inward = landed.inward
+        return inward is not None and ux * inward[0] + uy * inward[1] > INWARD_TOLERANCE
+
+    def _inside_between(self, state: _State, landed: _State) -> bool:
+        """Whether the middle of the leg from ``state`` to ``landed`` lies in the tube (eq. 9, over all samples).
+
+        Asked only of a leg that may have left the tube on the way: one to a ray's farther
+        exit after a nearer one was refused, or one ending where the ray points into the
+        tube. A ray that left through an exit too short to be a leg is outside from there
+        to where it comes back, so the middle of a leg to that point is outside.
+        """
+        _, distance = self._foot(0.5 * (state.x + landed.x), 0.5 * (state.y + landed.y), 0, self.n - 1)
+        return distance <= self.eps * (1 + INSIDE_TOLERANCE)
 
     def _choose(
         self,
@@ -626,18 +695,17 @@ class _Planner:
         c0 = px * px + py * py - self.eps * self.eps
         own_cap = state.contact is (_Contact.CAP_START if cap_index == 0 else _Contact.CAP_END)
         if own_cap or abs(c0) <= 1e-9 * self.eps * self.eps:
-            roots: tuple[float, ...] = (-2.0 * b,)  # the other root is the robot itself
+            t = -2.0 * b  # on the circle, or a hair off it: the other root is the robot itself
         else:
             disc = b * b - c0
             if disc < 0:
                 return math.inf
-            root = math.sqrt(disc)
-            roots = (-b - root, -b + root)
-        best = math.inf
-        for t in roots:
-            if t > self.t_min and outward * ((px + t * ux) * tx + (py + t * uy) * ty) >= -1e-12 * self.eps:
-                best = min(best, t)
-        return best
+            # the far root is the exit: the near one lies behind a robot inside the circle, and
+            # for a robot outside it (in the band beside the cap) it is where the ray enters
+            t = -b + math.sqrt(disc)
+        if t > self.t_min and outward * ((px + t * ux) * tx + (py + t * uy) * ty) >= -1e-12 * self.eps:
+            return t
+        return math.inf
 
     # --- landing: the chosen exit on the exact curve -------------------------------------------------
 

@@ -139,3 +139,43 @@ def check_path(
         distances=refined,
         crosses_goal_normal=bool(beyond >= -1e-9 * scale),
     )
+
+
+@dataclass(frozen=True)
+class Excursion:
+    """A leg that certainly leaves the tube, and a lower bound of how far its worst sample is from the curve."""
+
+    leg: int  # 1-based
+    distance_at_least: float
+
+
+def certain_excursion(
+    curve: Curve, starts: FloatArray, ends: FloatArray, epsilon: float, *, spacing: float | None = None
+) -> Excursion | None:
+    """A quick check for the daemon: the first leg that is certainly more than ε from the curve, or None.
+
+    ``check_path`` measures exactly and costs seconds per ten thousand legs; this one costs a k-d tree
+    query per sample. Each leg is sampled every ε/2 and each sample's distance to the nearest of the
+    curve's samples (every ``spacing``, default ε/8) overestimates its true distance by at most
+    spacing/2, so a sample found beyond ε + spacing/2 is truly outside (never a false alarm), and an
+    excursion beyond about 1.3 ε is always found.
+    """
+    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+    ends = np.asarray(ends, dtype=np.float64).reshape(-1, 2)
+    if len(starts) == 0:
+        return None
+    spacing = spacing or epsilon / 8.0
+    tree = CurveDistance(curve, spacing).tree
+    lengths = np.hypot(*(ends - starts).T)
+    per_leg = np.ceil(lengths / (epsilon / 2.0)).astype(int) + 1
+    leg_of = np.repeat(np.arange(len(starts)), per_leg)
+    offsets = np.concatenate(([0], np.cumsum(per_leg)[:-1]))
+    tau = (np.arange(len(leg_of)) - np.repeat(offsets, per_leg)) / np.repeat(np.maximum(per_leg - 1, 1), per_leg)
+    points = starts[leg_of] + tau[:, None] * (ends - starts)[leg_of]
+    nearest, _ = tree.query(points, k=1)
+    beyond = np.flatnonzero(nearest - spacing / 2.0 > epsilon * (1.0 + 1e-9))
+    if len(beyond) == 0:
+        return None
+    first = int(leg_of[beyond[0]])
+    worst = float(np.max(nearest[leg_of == first])) - spacing / 2.0
+    return Excursion(first + 1, worst)

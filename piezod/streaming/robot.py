@@ -110,8 +110,14 @@ class Robot:
         self._known_limits: Limits | None = None
         self.needs_stop = True  # make sure the board is stopped before the first job after (re)connecting
         self.on_change: Callable[[Robot], None] | None = None  # connected, board state or ESTOP changed
+        self.on_position: Callable[[float, float], None] | None = None  # the board measured the robot (µm)
         self._last_seen: tuple[bool, BoardState | None, bool] = (False, None, False)
         port.attach(self)
+
+    @property
+    def segments_executed(self) -> int | None:
+        """How many of the streaming job's segments the board has executed; None without a job."""
+        return self._job.executed if self._job is not None else None
 
     # --- lifecycle ----------------------------------------------------------------------------------
 
@@ -360,6 +366,8 @@ class Robot:
                 self._on_executed(event.done_seq)
             elif isinstance(event, PositionReceived):
                 self.board_position_um = (event.position.x_um, event.position.y_um)
+                if self.on_position is not None:
+                    self.on_position(event.position.x_um, event.position.y_um)
             elif isinstance(event, BoardReset):
                 self.needs_stop = True
                 self._connected.clear()

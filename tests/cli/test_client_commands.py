@@ -185,7 +185,7 @@ def test_submit_from_flags_follows_the_job_to_completion(daemon: Daemon) -> None
     assert found, done.stdout
     job_id, executed, total = (int(g) for g in found.groups())
     assert executed == total > 0
-    assert "final position (" in done.stdout
+    assert "estimated end (" in done.stdout and "measured (tracker, " in done.stdout
     # without a terminal, stderr has one line per state change, in order
     states = re.findall(rf"^job {job_id}: (\w+):", done.stderr, re.MULTILINE)
     assert states[0] == "queued" and states[-1] == "running" and "ready" in states, done.stderr
@@ -256,6 +256,32 @@ def test_status_shows_the_robot(daemon: Daemon, capsys: pytest.CaptureFixture[st
     assert as_json["health"]["status"] == "ok" and as_json["robots"][0]["name"] == ROBOT
 
 
+def test_status_shows_where_the_robot_is_measured_and_estimated(daemon: Daemon) -> None:
+    done = cli(daemon, "status")
+    header, row = done.stdout.splitlines()[1:3]
+    assert "measured µm" in header and "estimated µm" in header
+    measured = re.search(r"\((-?\d+\.\d+), (-?\d+\.\d+)\)\s+\((-?\d+\.\d+), (-?\d+\.\d+)\)", row)
+    assert measured, row  # both, in the order of the header
+
+
+def test_calibrate_zero_and_reset_from_the_command_line(daemon: Daemon) -> None:
+    done = cli(daemon, "calibrate", ROBOT, "--repeats", "2")
+    assert done.returncode == 0, done.stdout + done.stderr
+    found = re.search(r"job (\d+) completed: calibrated from \d+ samples: sector 1 at", done.stdout)
+    assert found, done.stdout
+    assert f"{ROBOT}: calibration in force: measured by job" in done.stdout and "sector 3:" in done.stdout
+    listed = cli(daemon, "calibrations", ROBOT)
+    assert listed.returncode == 0 and "in force" in listed.stdout, listed.stdout + listed.stderr
+    zeroed = cli(daemon, "zero", ROBOT)
+    assert zeroed.returncode == 0 and "origin (0, 0) of its job frame" in zeroed.stdout, zeroed.stdout + zeroed.stderr
+    reset = cli(daemon, "calibrate", ROBOT, "--reset")
+    assert reset.returncode == 0 and "the configuration's calibration is in force again" in reset.stdout
+    with daemon.client() as client:
+        assert client.robot(ROBOT)["calibration"]["source"] == "configuration"
+        trace = client.trace(int(found.group(1)))
+    assert trace["source"] == "tracker" and trace["samples"] and len(trace["samples"][0]) == 4
+
+
 def follow_long(daemon: Daemon) -> tuple[subprocess.Popen[str], int]:
     """``piezod submit`` of the long job, without a terminal, once the job it follows is moving."""
     process = subprocess.Popen(
@@ -298,7 +324,7 @@ def test_estop_stops_a_running_job_and_clear_fault_releases_the_robot(
     assert f"ESTOP sent to {ROBOT}" in done.stdout
     code, out, err = finish(follower)
     assert code == 1, err  # the job it followed did not complete
-    assert out.startswith(f"job {job_id} estopped: ESTOP") and "final position (" in out
+    assert out.startswith(f"job {job_id} estopped: ESTOP") and "estimated end (" in out
     assert time.monotonic() - started < 5
     with daemon.client() as client:
         job = client.job(job_id)
@@ -546,7 +572,7 @@ def a_job(state: str, done: int = 0, total: int | None = 100) -> dict[str, Any]:
             "segments_acked": done,
             "segments_done": done,
             "leg": done,
-            "position_um": [float(done), 0.0],
+            "estimated_position_um": [float(done), 0.0],
             "planning_fraction": None,
         },
         "timings": {
@@ -558,6 +584,7 @@ def a_job(state: str, done: int = 0, total: int | None = 100) -> dict[str, Any]:
             "running_s": 1.0,
         },
         "plan": None,
+        "quality": None,
     }
 
 
@@ -610,7 +637,7 @@ def test_follow_ends_with_the_finished_event() -> None:
 def test_the_progress_line_on_a_terminal() -> None:
     job = a_job("running", 25)
     line = client_display.progress_line(job)  # type: ignore[arg-type]
-    assert line == "job 1 running [#####...............] 25/100  25.0%  leg 25  at (25.000, 0.000) µm  ETA 7.50 s"
+    assert line == "job 1 running [#####...............] 25/100  25.0%  leg 25  est. at (25.000, 0.000) µm  ETA 7.50 s"
     # on an 80-column terminal the position gives way first; the ETA keeps its unit
     narrow = client_display.progress_line(job, 79)  # type: ignore[arg-type]
     assert narrow == "job 1 running [##........] 25/100  25.0%  leg 25  ETA 7.50 s"
@@ -680,7 +707,8 @@ def test_an_event_split_across_chunks_is_dispatched_at_its_blank_line() -> None:
 @pytest.mark.parametrize(
     "name",
     ["ProgressOut", "TimingsOut", "JobOut", "JobListOut", "LinkStatsOut", "RobotOut", "RobotListOut", "EstopOut",
-     "HealthOut", "PlanOut"],
+     "HealthOut", "PlanOut", "QualityOut", "PositionOut", "MeasuredPositionOut", "TrackerOut", "FrameOut",
+     "TraceOut", "CalibrationOut"],
 )  # fmt: skip
 def test_the_clients_types_have_the_apis_fields(name: str) -> None:
     import typing

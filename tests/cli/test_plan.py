@@ -96,7 +96,19 @@ def test_bad_csv_lines_are_named(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     "command",
-    [[], ["plan"], ["emulate"], ["daemon"], ["paper"], ["paper", "table1"], ["paper", "fig4"], ["paper", "fig5"]],
+    [
+        [],
+        ["plan"],
+        ["emulate"],
+        ["daemon"],
+        ["paper"],
+        ["paper", "table1"],
+        ["paper", "fig4"],
+        ["paper", "fig5"],
+        ["calibrate"],
+        ["calibrations"],
+        ["zero"],
+    ],
 )
 def test_every_subcommand_has_help(command: list[str]) -> None:
     result = piezod(*command, "--help")
@@ -134,3 +146,13 @@ def test_the_piezod_script_imports_no_command_before_it_runs() -> None:
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]"
+
+
+def test_plan_with_measured_directions() -> None:
+    done = piezod("plan", "--expr", "sin(x)", "--x-start", "-3.14159", "--x-end", "3.14159", "--epsilon", "0.1",
+                  "--directions", "0", "123.6", "237.2", "--json")  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    document = json.loads(done.stdout)
+    assert document["status"] == "reached" and document["sector_angles_deg"] == [0.0, 123.6, 237.2]
+    refused = piezod("plan", "--expr", "sin(x)", "--x-start", "0", "--x-end", "1", "--directions", "0", "10", "20")
+    assert refused.returncode == 2 and "one half-plane" in refused.stderr and "Traceback" not in refused.stderr

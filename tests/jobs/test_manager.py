@@ -313,3 +313,25 @@ async def test_estop_of_every_robot(tmp_path: Path) -> None:
         for name in ("a", "b"):
             await asyncio.sleep(0.1)
             assert d.emulators[name].board.state is BoardState.ESTOP
+
+
+async def test_a_job_cancelled_while_its_board_is_being_prepared_ends_before_its_first_segment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from piezod.streaming import robot as robot_module
+
+    real = robot_module.prepare_board
+
+    async def slow_preparation(robot: Any) -> None:  # a STOP round trip after a reconnect, say
+        await asyncio.sleep(0.5)
+        await real(robot)
+
+    monkeypatch.setattr(robot_module, "prepare_board", slow_preparation)
+    async with daemon(tmp_path) as d:
+        job = await d.manager.submit(request())
+        await until(d, job.id, lambda j: j.state is JobState.RUNNING)
+        assert not d.robots["a"].busy  # the stream has not begun
+        await d.manager.cancel(job.id)  # refused with "no job to stop" before
+        done = await until(d, job.id, finished)
+        assert done.state is JobState.CANCELLED and done.reason == "cancelled by the user before its first segment"
+        assert d.emulators["a"].executed == 0 and d.robots["a"].session.stats.segments_sent == 0

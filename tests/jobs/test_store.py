@@ -412,8 +412,38 @@ def test_a_database_of_schema_1_is_brought_up_to_date_and_keeps_its_jobs(path: P
         assert store.get(job.id).progress.board_done_seq == 8190
         assert store.reserve("event ids", 100) == 1
     raw = sqlite3.connect(path)
-    assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 2
+    assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
     raw.close()
+
+
+def test_a_database_of_schema_2_gains_samples_verdicts_and_origins(path: Path) -> None:
+    path.parent.mkdir(parents=True)
+    raw = sqlite3.connect(path)
+    raw.executescript((Path(__file__).parent / "fixtures" / "schema-2.sql").read_text(encoding="utf-8"))
+    raw.execute(
+        "INSERT INTO jobs (robot, state, reason, request, brief, created_at, updated_at)"
+        " VALUES ('robot1', 'completed', 'done', ?, ?, 1.0, 2.0)",
+        (request(name="old").model_dump_json(), request(name="old").brief().to_json()),
+    )
+    raw.execute("PRAGMA user_version = 2")
+    raw.commit()
+    raw.close()
+    with JobStore(path) as store:
+        assert store.get(1).quality is None and store.load_samples(1)[0] is None
+        store.append_samples(1, "tracker", np.array([[10.0, 1.0, 2.0, 1.0], [10.01, 1.5, 2.5, 1.0]]))
+        store.append_samples(1, "tracker", np.array([[10.02, 2.0, 3.0, 2.0]]))
+        store.set_quality(1, {"in_tube": True, "max_deviation_um": 0.01})
+        store.set_origin("robot1", (3.0, -4.0), 5.0)
+    with JobStore(path) as store:
+        source, samples = store.load_samples(1)
+        assert source == "tracker" and samples.shape == (3, 4) and samples[-1].tolist() == [10.02, 2.0, 3.0, 2.0]
+        assert store.get(1).quality == {"in_tube": True, "max_deviation_um": 0.01}
+        assert store.list_jobs()[0].quality == {"in_tube": True, "max_deviation_um": 0.01}  # listings show it
+        assert store.origins() == {"robot1": ((3.0, -4.0), 5.0)}
+        with pytest.raises(ValueError, match="shape"):
+            store.append_samples(1, "tracker", np.zeros((2, 3)))
+        with pytest.raises(JobNotFoundError):
+            store.set_quality(42, {})
 
 
 def test_reserved_numbers_are_never_given_out_twice_even_across_a_reopening(path: Path) -> None:

@@ -10,6 +10,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from fastapi import Request
+
 from piezod.daemon.daemon import Daemon
 from piezod.daemon.metrics import Metrics
 from piezod.daemon.pacing import Pacer
@@ -27,3 +29,8 @@ class Context:
     metrics: Metrics
     plotters: ChildPool
     pacer: Pacer  # one step of heavy work on the loop at a time (the manager's)
+
+
+def client_of(http: Request) -> str:
+    """Who asks, for the per-client bound on checks: the peer's address."""
+    return http.client.host if http.client is not None else "unknown"

@@ -15,10 +15,14 @@ def router(context: Context) -> APIRouter:
 
     @routes.get("/healthz", response_model=HealthOut)
     async def health() -> HealthOut:
-        """The daemon, its database (``degraded`` while changes cannot be stored), each robot's link and board."""
+        """The daemon, its database (``degraded`` while changes cannot be stored), each robot's link, board and
+        tracker (``degraded`` while a tracker's source is down)."""
         database = manager.database_problem or "ok"
         robots = {name: manager.robot_event(name) for name in manager.slots}
-        healthy = database == "ok" and all(r["connected"] and not r["estopped"] for r in robots.values())
+        healthy = database == "ok" and all(
+            r["connected"] and not r["estopped"] and (r["tracker"] is None or r["tracker"]["connected"])
+            for r in robots.values()
+        )
         return HealthOut(status="ok" if healthy else "degraded", version=__version__, database=database, robots=robots)
 
     @routes.get("/metrics", response_class=Response)

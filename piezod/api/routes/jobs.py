@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Path, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
-from piezod.api.documents import csv_points, json_with_array, point_rows
-from piezod.api.routes import Context
+from piezod.api.documents import csv_samples, json_with_array, sample_rows
+from piezod.api.routes import Context, client_of
 from piezod.api.schemas import JobListOut, JobOut, PlanOut, TraceOut
 from piezod.api.views import job_document, job_summary, plan_document, plan_out
 from piezod.errors import InputError, JobNotFoundError
@@ -95,28 +95,37 @@ def router(context: Context) -> APIRouter:
             return plan_out(plan, job.plan_summary or {})
         return StreamingResponse(plan_document(plan, job.plan_summary or {}, pacer), media_type=JSON)
 
-    @routes.get("/v1/jobs/{job_id}/trace", response_model=TraceOut)
-    async def trace(job_id: JobId) -> StreamingResponse:
-        """The path the robot followed so far, as the daemon estimates it (dead reckoning from the board's count)."""
-        manager.get(job_id)
-        points = await asyncio.to_thread(manager.trace_of, job_id)
-        head = {"job": job_id, "source": "estimated", "unit": "µm"}
+    @routes.get(
+        "/v1/jobs/{job_id}/trace",
+        response_model=TraceOut,
+        responses={200: {"content": {"text/csv": {}}, "description": "JSON, or with ?format=csv t,x_um,y_um,segment"}},
+    )
+    async def trace(job_id: JobId, format: Literal["json", "csv"] = "json") -> StreamingResponse:
+        """What the robot did: the positions its tracker measured while the job ran, with the verdict on them;
+        without a tracker, the estimate (dead reckoning from the board's count), labelled as such.
+        ``?format=csv`` (or /trace.csv): t,x_um,y_um,segment per line."""
+        job = manager.get(job_id)
+        if format == "csv":
+            return await trace_csv(job_id)
+        source, samples = await asyncio.to_thread(manager.samples_of, job_id)
+        head = {"job": job_id, "source": source, "unit": "µm", "quality": job.quality}
         return StreamingResponse(
-            json_with_array(pacer, head, "points_um", len(points), point_rows(points)), media_type=JSON
+            json_with_array(pacer, head, "samples", len(samples), sample_rows(samples)), media_type=JSON
         )
 
     @routes.get(
         "/v1/jobs/{job_id}/trace.csv",
         response_class=StreamingResponse,
-        responses={200: {"content": {"text/csv": {}}, "description": "x_um,y_um per line, estimated"}},
+        responses={200: {"content": {"text/csv": {}}, "description": "t,x_um,y_um,segment per line"}},
     )
     async def trace_csv(job_id: JobId) -> StreamingResponse:
-        """The same path as CSV, for a spreadsheet or numpy.loadtxt."""
+        """The same samples as CSV, for a spreadsheet or numpy.loadtxt (an estimate's t is empty)."""
         manager.get(job_id)
-        points = await asyncio.to_thread(manager.trace_of, job_id)
+        source, samples = await asyncio.to_thread(manager.samples_of, job_id)
         return StreamingResponse(
-            csv_points(pacer, points, "x_um,y_um"), media_type="text/csv",
-            headers={"Content-Disposition": f'attachment; filename="job-{job_id}-trace.csv"'},
+            csv_samples(pacer, samples), media_type="text/csv",
+            headers={"Content-Disposition": f'attachment; filename="job-{job_id}-trace-{source}.csv"',
+                     "X-Piezod-Trace-Source": source},
         )  # fmt: skip
 
     @routes.get(
@@ -131,13 +140,23 @@ def router(context: Context) -> APIRouter:
         if plan is None:
             raise HTTPException(409, f"job {job_id} is {job.state} and has no plan yet")
         trace = await asyncio.to_thread(manager.trace_of, job_id)
+        source, samples = await asyncio.to_thread(manager.samples_of, job_id)
+        measured = samples[:, 1:3] if source != "estimate" and len(samples) else None
+        verdict = ""
+        if job.quality is not None:
+            q = job.quality
+            verdict = (f"; measured: {'in the tube' if q['in_tube'] else 'LEFT THE TUBE'}, "
+                       f"max deviation {q['max_deviation_um']:.3g} µm")  # fmt: skip
         png = await context.plotters.run(
             plan_png,
             job.request.build_curve,
             plan,
-            title=f"job {job_id} ({job.robot}): {job.state}",
+            title=f"job {job_id} ({job.robot}): {job.state}{verdict}",
             unit="µm",
             executed=trace if len(trace) > 1 else None,
+            measured=measured,
+            measured_label=f"measured ({source}, {len(samples)} samples)",
+            noise_um=(job.quality or {}).get("noise_um"),
         )
         return Response(png, media_type="image/png")
 
@@ -174,8 +193,3 @@ async def _settled(context: Context, job_id: int, timeout_s: float = 3.0) -> Job
         await asyncio.sleep(0.01)
         view = context.manager.view(job_id)
     return view
-
-
-def client_of(http: Request) -> str:
-    """Who asks, for the per-client bound on checks: the peer's address."""
-    return http.client.host if http.client is not None else "unknown"

@@ -1,12 +1,17 @@
-"""Robots and safety: every robot's state, ESTOP (all or one), clearing a latched fault, a robot's queue."""
+"""Robots and safety: every robot's state, ESTOP (all or one), clearing a latched fault, a robot's queue, its origin."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+import asyncio
 
-from piezod.api.routes import Context
-from piezod.api.schemas import EstopOut, RobotListOut, RobotOut
-from piezod.api.views import robot_out
+from fastapi import APIRouter, Request, Response
+
+from piezod.api.routes import Context, client_of
+from piezod.api.schemas import CalibrationListOut, EstopOut, JobOut, RobotListOut, RobotOut
+from piezod.api.views import calibrations_out, job_document, robot_out
+from piezod.jobs.model import CalibrationSpec, JobRequest
+
+JSON = "application/json"
 
 
 def router(context: Context) -> APIRouter:
@@ -47,6 +52,44 @@ def router(context: Context) -> APIRouter:
         """Hold the robot's queue: the job running now goes on, nothing more starts until it is resumed."""
         manager.robot_view(name)
         manager.hold_queue(name)
+        return robot_out(manager.robot_view(name))
+
+    @routes.post("/v1/robots/{name}/zero", response_model=RobotOut, dependencies=list(context.changes))
+    async def zero(name: str) -> RobotOut:
+        """Make the robot's current measured position the origin of its job frame (stored: it survives restarts).
+
+        409 without a tracker, with nothing current from it, or while a job runs.
+        """
+        manager.zero(name)
+        return robot_out(manager.robot_view(name))
+
+    @routes.post(
+        "/v1/robots/{name}/calibrate", response_model=JobOut, status_code=201, dependencies=list(context.changes)
+    )
+    async def calibrate(name: str, http: Request, spec: CalibrationSpec | None = None) -> Response:
+        """Queue a calibration job: each sector driven for short moves, in turn, repeated, measured by the robot's
+        tracker; the fitted directions and speeds are put in force (and stored) when it completes.
+
+        It waits in the robot's queue like any job, can be cancelled, and reports its progress over
+        GET /v1/events. 409 without a tracker.
+        """
+        manager.robot_view(name)
+        request = JobRequest(robot=name, calibration=spec or CalibrationSpec(), name=f"calibration of {name}")
+        job = await manager.accept(request, client=client_of(http))
+        manager.announce(job)
+        headers = {"Location": f"/v1/jobs/{job.id}"}
+        return Response(job_document(manager.view(job.id)), status_code=201, media_type=JSON, headers=headers)
+
+    @routes.get("/v1/robots/{name}/calibrations", response_model=CalibrationListOut)
+    async def calibrations(name: str) -> CalibrationListOut:
+        """The robot's measured calibrations, newest first; ``active`` is the one in force."""
+        manager.robot_view(name)
+        return calibrations_out(name, await asyncio.to_thread(manager.calibration_history, name))
+
+    @routes.delete("/v1/robots/{name}/calibration", response_model=RobotOut, dependencies=list(context.changes))
+    async def reset_calibration(name: str) -> RobotOut:
+        """The configuration's calibration again (the measured ones stay in the history). 409 while a job runs."""
+        manager.reset_calibration(name)
         return robot_out(manager.robot_view(name))
 
     @routes.get("/v1/robots", response_model=RobotListOut)
