@@ -594,3 +594,33 @@ def test_a_camera_lost_mid_job_goes_stale_and_comes_back_while_bad_lines_are_cou
     resumed_segments = segments[t >= proxy.up_at]
     assert resumed_segments[0] < done["progress"]["segments_total"], "samples resumed while segments remained"
     assert np.all(np.diff(segments) >= 0)
+
+
+def test_a_calibration_across_processes_finds_the_robots_true_sectors_and_the_next_job_follows_the_curve(
+    tmp_path: Path,
+) -> None:
+    offsets_deg, true_speeds = (0.0, 4.0, -3.0), (21.0, 18.0, 20.0)
+    errors = ("--direction-offset-deg", *map(str, offsets_deg), "--speed", *map(str, true_speeds))
+    with emulated(tmp_path / "executed.csv", (0.0, 0.0), 20.0, *errors) as board:
+        config = write_config(tmp_path / "piezod.toml", board.pty, board.tracker_port, 20.0)
+        with serving(config, tmp_path / "state") as server:
+            answer = server.http.post("/v1/robots/stage/calibrate", json={"repeats": 2, "move_um": 5.0})
+            assert answer.status_code == 201, answer.text
+            done = finished(server, answer.json()["id"], timeout_s=60)
+            assert done["state"] == "completed" and "in force now" in done["reason"], done["reason"]
+            calibration = robot(server)["calibration"]
+            assert calibration["source"] == "measured" and calibration["measured_by_job"] == done["id"]
+            for j in range(3):
+                true_deg = ALPHA_DEG + 120.0 * j + offsets_deg[j]
+                found_deg = calibration["sector_angles_deg"][j]
+                assert abs((found_deg - true_deg + 180.0) % 360.0 - 180.0) < 0.5, calibration
+                assert calibration["speed_um_s"][j] == pytest.approx(true_speeds[j], rel=0.03), calibration
+            # the next job is planned with what was measured: the robot, zeroed where the calibration left it,
+            # starts there, on the curve
+            assert server.http.post("/v1/robots/stage/zero").status_code == 200
+            job_id = submit(server, sine_job(start="here", curve={"kind": "function", "expr": "sin(x)",
+                                                                  "x_start": 0.0, "x_end": math.pi}))  # fmt: skip
+            followed = finished(server, job_id)
+            assert followed["state"] == "completed", followed["reason"]
+            quality = followed["quality"]
+            assert quality is not None and quality["max_deviation_um"] < EPSILON_UM + 5 * NOISE_UM, quality
