@@ -190,14 +190,18 @@ def leg_segments(
                 short_legs.append(ShortLeg(index, float(length), exact_us - carry[sector]))
             carry[sector] = exact_us
             continue
-        pieces = max(1, math.ceil(exact_us / max_us))
         total = round(exact_us)
         carry[sector] = exact_us - total
-        base, extra = divmod(total, pieces)
-        for piece in range(pieces):
-            duration = base + (1 if piece < extra else 0)
+        for duration in split_duration_us(total, max_us, pieces=max(1, math.ceil(exact_us / max_us))):
             if duration >= 1:
                 yield SegmentSpec(sector, calibration.amplitude_v, calibration.frequency_hz, duration, index)
+
+
+def split_duration_us(total_us: int, max_us: int, *, pieces: int | None = None) -> list[int]:
+    """``total_us`` in ``pieces`` (default: as few as fit ``max_us``) whole µs durations that differ by at most 1."""
+    count = pieces if pieces is not None else max(1, math.ceil(total_us / max_us))
+    base, extra = divmod(total_us, count)
+    return [base + (1 if piece < extra else 0) for piece in range(count)]
 
 
 def plan_segments(

@@ -106,9 +106,12 @@ class RobotSlot:
     held: str | None = None  # why its queue is held, if it is
     recount: _Recount | None = None  # a job cut off on its board, whose count the board can still correct
     tracker: Tracker | None = None  # where its measured position comes from
-    configured: Calibration | None = None  # the configuration's calibration, in force without a measured one
     measured_calibration: StoredCalibration | None = None  # the measured one in force, if any
     start_tolerance_um: float | None = None  # a job starting further from the measured robot is refused (None: ε/2)
+    configured: Calibration = field(init=False)  # the configuration's calibration, in force without a measured one
+
+    def __post_init__(self) -> None:
+        self.configured = self.robot.calibration
 
     @property
     def checks_start(self) -> bool:
@@ -191,8 +194,6 @@ class JobManager:
         for name, (reason, _) in held.items():
             if name in self.slots:
                 self.slots[name].held = reason
-        for each in self.slots.values():
-            each.configured = each.robot.calibration
         for stored in self.store.calibrations():
             owner = self.slots.get(stored.robot)
             if stored.active and owner is not None and owner.measured_calibration is None:
@@ -336,8 +337,7 @@ class JobManager:
     def apply_calibration(self, robot: str, stored: StoredCalibration | None) -> None:
         """Put a measured calibration in force (None: the configuration's again)."""
         slot = self._slot(robot)
-        base = slot.configured or slot.robot.calibration
-        slot.configured = base
+        base = slot.configured
         if stored is None:
             slot.robot.calibration, slot.measured_calibration = base, None
         else:

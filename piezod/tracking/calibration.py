@@ -23,7 +23,7 @@ from scipy.optimize import minimize_scalar, nnls
 
 from piezod.errors import InputError, ParameterError
 from piezod.physics import MotionLaw
-from piezod.segments import Calibration, SegmentSpec
+from piezod.segments import Calibration, SegmentSpec, split_duration_us
 from piezod.validation import finite_number
 
 FloatArray = NDArray[np.float64]
@@ -153,10 +153,7 @@ def calibration_segments(moves: Sequence[CalibrationMove], calibration: Calibrat
         rest_us = round(move.rest_s * 1e6)
         if rest_us <= 0:
             continue
-        pieces = math.ceil(rest_us / max_us)
-        base, extra = divmod(rest_us, pieces)
-        for piece in range(pieces):
-            duration = base + (1 if piece < extra else 0)
+        for duration in split_duration_us(rest_us, max_us):
             specs.append(SegmentSpec(move.sector, 0.0, calibration.frequency_hz, duration, index))
     return specs
 

@@ -139,9 +139,12 @@ def router(context: Context) -> APIRouter:
         plan = await asyncio.to_thread(manager.plan_of, job_id)
         if plan is None:
             raise HTTPException(409, f"job {job_id} is {job.state} and has no plan yet")
-        trace = await asyncio.to_thread(manager.trace_of, job_id)
         source, samples = await asyncio.to_thread(manager.samples_of, job_id)
-        measured = samples[:, 1:3] if source != "estimate" and len(samples) else None
+        if source == "estimate":  # samples_of read the estimate already: nothing was measured
+            trace, measured = samples[:, 1:3], None
+        else:
+            trace = await asyncio.to_thread(manager.trace_of, job_id)
+            measured = samples[:, 1:3] if len(samples) else None
         verdict = ""
         if job.quality is not None:
             q = job.quality
