@@ -26,9 +26,9 @@ NOISE_SIGMAS = 3.0
 
 @dataclass(frozen=True)
 class Quality:
-    """What the measurements say about a job; ``source`` says what was measured ("tracker", "board") or not."""
+    """What the measurements say about a job (a job without them has no verdict: its estimate follows the plan)."""
 
-    source: str  # "tracker", "board": measured; "estimate": dead reckoning, which cannot leave the tube it planned
+    source: str  # what measured the robot: "tracker" or "board"
     samples: int
     epsilon_um: float
     noise_um: float
@@ -47,10 +47,6 @@ class Quality:
     def from_dict(cls, document: dict[str, Any]) -> Quality:
         values: dict[str, Any] = {name: document.get(name) for name in cls.__dataclass_fields__}
         return cls(**values)
-
-    @property
-    def measured(self) -> bool:
-        return self.source != "estimate"
 
 
 @dataclass(frozen=True)

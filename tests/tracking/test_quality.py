@@ -45,7 +45,7 @@ def test_end_error_is_to_the_curves_end() -> None:
     quality, _ = assess(FunctionCurve("0*x", 0, 10), 1.0, samples_along(np.array([[0.0, 0.0], [9.0, 0.5]])),
                         noise_um=0.05, source="board")  # fmt: skip
     assert quality.end_error_um == pytest.approx(math.hypot(1.0, 0.5))
-    assert Quality.from_dict(quality.as_dict()) == quality and quality.measured
+    assert Quality.from_dict(quality.as_dict()) == quality and quality.source == "board"
 
 
 def test_no_samples_no_verdict() -> None:
