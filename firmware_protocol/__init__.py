@@ -50,6 +50,7 @@ from firmware_protocol.messages import (
     Start,
     Status,
     Stop,
+    Truncate,
     seq_add,
     seq_diff,
 )
@@ -69,6 +70,6 @@ __all__ = [
     "Estop", "Fault", "FaultCode", "Faults", "FieldError", "FramingError", "GetInfo", "GetStatus", "Heartbeat",
     "Hold", "HostConfig", "HostSession", "HostState", "Info", "Limits", "LocalProtocolError", "Message",
     "MessageType", "Nack", "NackReason", "Position", "ProtocolError", "RemoteProtocolError", "Resume",
-    "Segment", "SerialDecoder", "Start", "Status", "Stop", "can_id", "crc16", "decode_can", "decode_frame",
+    "Segment", "SerialDecoder", "Start", "Status", "Stop", "Truncate", "can_id", "crc16", "decode_can", "decode_frame",
     "encode_can", "encode_serial", "seq_add", "seq_diff",
 ]  # fmt: skip

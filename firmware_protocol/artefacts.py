@@ -169,15 +169,19 @@ def dbc() -> str:
 # --- the generated sections of PROTOCOL.md ----------------------------------------------------------------
 
 
+def _since(cls: type[Message]) -> str:
+    return f"{cls.SINCE[0]}.{cls.SINCE[1]}"
+
+
 def _message_table() -> str:
     lines = [
-        "| type | message | direction | CAN id (node n) | DLC | what it does |",
-        "|---|---|---|---|---|---|",
+        "| type | message | direction | CAN id (node n) | DLC | since | what it does |",
+        "|---|---|---|---|---|---|---|",
     ]
     for cls in MESSAGE_CLASSES:
         lines.append(
             f"| 0x{cls.TYPE:02X} | {cls.TYPE.name} | {cls.DIRECTION.value} | 0x{can_id(cls.TYPE, 0):03X} + n "
-            f"| {cls.size()} | {cls.DOC} |"
+            f"| {cls.size()} | {_since(cls)} | {cls.DOC} |"
         )
     return "\n".join(lines)
 
@@ -185,7 +189,8 @@ def _message_table() -> str:
 def _layout_tables() -> str:
     out = []
     for cls in MESSAGE_CLASSES:
-        out.append(f"#### {cls.TYPE.name} (type 0x{cls.TYPE:02X}, {cls.size()} data bytes)")
+        since = f", since {_since(cls)}" if cls.SINCE != (1, 0) else ""
+        out.append(f"#### {cls.TYPE.name} (type 0x{cls.TYPE:02X}, {cls.size()} data bytes{since})")
         out.append("")
         out.append("| bits | field | range | unit, resolution | meaning |")
         out.append("|---|---|---|---|---|")
@@ -226,11 +231,18 @@ def _capacity() -> str:
     return format_capacity_table()
 
 
+def _replacement() -> str:
+    from firmware_protocol.capacity import format_replacement_table
+
+    return format_replacement_table()
+
+
 GENERATED_SECTIONS = {
     "messages": _message_table,
     "layouts": _layout_tables,
     "enums": _enum_tables,
     "capacity": _capacity,
+    "replacement": _replacement,
 }
 
 

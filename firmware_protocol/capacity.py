@@ -1,4 +1,5 @@
-"""How long frames take on the wire, and how many segments per second a link can carry.
+"""How long frames take on the wire, how many segments per second a link can carry, and what
+replacing queued segments (TRUNCATE) costs.
 
 CAN: a classic data frame with an 11-bit identifier is SOF, identifier, RTR, IDE,
 r0, DLC, data and CRC-15 (all bit-stuffed: after five equal bits the transmitter
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from firmware_protocol.messages import Ack, Position, Segment, Status
+from firmware_protocol.messages import Ack, Position, Segment, Status, Truncate
 from firmware_protocol.serial_framing import CRC_BYTES, DELIMITER, HEADER_BYTES
 
 CAN_TAIL_BITS = 1 + 1 + 1 + 7 + 3  # CRC delimiter, ACK slot, ACK delimiter, EOF, intermission
@@ -129,4 +130,70 @@ def format_capacity_table() -> str:
         lines.append(
             f"| {worst.link} | {worst.segment_bits:.2f} | {worst.segments_per_s:,.0f} | {best.segments_per_s:,.0f} |"
         )
+    return "\n".join(lines)
+
+
+# --- replacing queued segments ------------------------------------------------------------------------
+
+#: how often closed-loop tracking might replan, for the share of the link a replacement takes
+REPLAN_INTERVAL_S = 0.01
+
+
+@dataclass(frozen=True)
+class ReplacementCost:
+    """One replacement on the wire, worst case: the TRUNCATE, then the STATUS and ACK that answer it."""
+
+    link: str
+    rate: int  # bit/s or baud
+    request_bits: int
+    reply_bits: int
+
+    @property
+    def total_bits(self) -> int:
+        return self.request_bits + self.reply_bits
+
+    @property
+    def round_trip_us(self) -> float:
+        """From the TRUNCATE's first bit to the last bit of its answer, the board's processing not included.
+
+        The answer follows the request on either link, full duplex or not, so the two add up.
+        """
+        return self.total_bits / self.rate * 1e6
+
+
+def can_replacement(bitrate: int) -> ReplacementCost:
+    reply = can_frame_bits_worst(Status.size()) + can_frame_bits_worst(Ack.size())
+    return ReplacementCost(f"CAN {bitrate // 1000} kbit/s", bitrate, can_frame_bits_worst(Truncate.size()), reply)
+
+
+def serial_replacement(baud: int) -> ReplacementCost:
+    def bits(data_bytes: int) -> int:
+        return serial_frame_bytes(data_bytes, worst=True) * SERIAL_BITS_PER_BYTE
+
+    return ReplacementCost(f"serial {baud} baud", baud, bits(Truncate.size()), bits(Status.size()) + bits(Ack.size()))
+
+
+def replacement_table() -> list[ReplacementCost]:
+    """The cost of one replacement on every link of PROTOCOL.md's capacity table."""
+    return [can_replacement(rate) for rate in CAN_BITRATES] + [serial_replacement(baud) for baud in SERIAL_BAUDS]
+
+
+def format_replacement_table() -> str:
+    """The replacement table and what it means, as the Markdown PROTOCOL.md contains."""
+    lines = [
+        "| link | TRUNCATE, bits | STATUS + ACK, bits | round trip on the wire, µs |",
+        "|---|---|---|---|",
+    ]
+    for cost in replacement_table():
+        lines.append(f"| {cost.link} | {cost.request_bits} | {cost.reply_bits} | {cost.round_trip_us:,.0f} |")
+    fastest = can_replacement(CAN_BITRATES[-1])
+    wire_us = fastest.round_trip_us
+    segments = fastest.total_bits / can_capacity(CAN_BITRATES[-1]).segment_bits
+    share = wire_us / 1e6 / REPLAN_INTERVAL_S
+    lines += [
+        "",
+        f"At {CAN_BITRATES[-1] // 1000} kbit/s a replacement's round trip on the wire is {wire_us:.0f} µs "
+        f"({wire_us / 1000:.1f} ms), the bus time of {segments:.1f} segments: replanning every "
+        f"{REPLAN_INTERVAL_S * 1000:.0f} ms takes {share:.1%} of the bus.",
+    ]
     return "\n".join(lines)

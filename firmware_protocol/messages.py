@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 
 from firmware_protocol.errors import FieldError
 
-PROTOCOL_VERSION = (1, 0)
+PROTOCOL_VERSION = (1, 1)
 
 SEQ_BITS = 13
 SEQ_MODULO = 1 << SEQ_BITS  # segment sequence numbers wrap at 8192
@@ -43,6 +43,7 @@ class MessageType(enum.IntEnum):
     GET_INFO = 0x0E
     INFO = 0x0F
     LIMITS = 0x10
+    TRUNCATE = 0x11  # since 1.1
 
 
 class Direction(enum.Enum):
@@ -192,6 +193,8 @@ class Message:
     DIRECTION: ClassVar[Direction]
     LAYOUT: ClassVar[tuple[Field, ...]]
     DOC: ClassVar[str] = ""
+    #: the protocol version that introduced the message: a board of an older minor version drops it
+    SINCE: ClassVar[tuple[int, int]] = (1, 0)
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -336,6 +339,25 @@ class GetInfo(Message):
     host_minor: int
 
 
+@dataclass(frozen=True)
+class Truncate(Message):
+    """Replace queued segments: a state command, so it is applied once and confirmed by ACK.command."""
+
+    TYPE = MessageType.TRUNCATE
+    DIRECTION = Direction.HOST_TO_BOARD
+    SINCE = (1, 1)
+    LAYOUT = (
+        _command_counter(),
+        Field("from_seq", 8, SEQ_BITS, doc="the first segment to discard, if it has not begun"),
+    )
+    DOC = (
+        "Discard the queued segments from from_seq on that have not begun; "
+        "answered with the board's new sequence (ACK)."
+    )
+    command: int
+    from_seq: int
+
+
 # --- board to host ---------------------------------------------------------------------------------
 
 
@@ -472,12 +494,12 @@ class Limits(Message):
 
 MESSAGE_CLASSES: tuple[type[Message], ...] = (
     Estop, Fault, Stop, Hold, Nack, Ack, Segment, Resume, Start, ClearFault,
-    Heartbeat, Status, Position, GetStatus, GetInfo, Info, Limits,
+    Heartbeat, Status, Position, GetStatus, GetInfo, Info, Limits, Truncate,
 )  # fmt: skip
 BY_TYPE: dict[int, type[Message]] = {cls.TYPE: cls for cls in MESSAGE_CLASSES}
 BY_NAME: dict[str, type[Message]] = {cls.TYPE.name: cls for cls in MESSAGE_CLASSES}
 #: state commands: ordered by their command counter, confirmed by ACK.command
-STATE_COMMANDS: tuple[type[Message], ...] = (Stop, Hold, Resume, Start, ClearFault)
+STATE_COMMANDS: tuple[type[Message], ...] = (Stop, Hold, Resume, Start, ClearFault, Truncate)
 
 MAX_SEGMENT_DURATION_US = Segment.LAYOUT[4].raw_maximum
 MAX_AMPLITUDE_V = Segment.LAYOUT[2].raw_maximum / 10

@@ -45,6 +45,7 @@ from firmware_protocol.messages import (
     Start,
     Status,
     Stop,
+    Truncate,
     counter_diff,
     seq_add,
     seq_diff,
@@ -116,6 +117,19 @@ class CommandFailed(Event):
 
 
 @dataclass(frozen=True)
+class Truncated(Event):
+    """The board confirmed a TRUNCATE: every segment up to ``kept_seq`` stays and will be executed.
+
+    Nothing sent from ``kept_seq + 1`` on will be; the next segment sent is numbered ``kept_seq + 1``.
+    ``kept_seq`` is ``from_seq - 1``, or later when the board had already begun a segment from there.
+    """
+
+    from_seq: int
+    kept_seq: int
+    counter: int
+
+
+@dataclass(frozen=True)
 class BoardFaulted(Event):
     fault: Fault
 
@@ -166,6 +180,14 @@ class StateChanged(Event):
 
 @dataclass(frozen=True)
 class QueueCleared(Event):
+    discarded: int
+
+
+@dataclass(frozen=True)
+class QueueTruncated(Event):
+    """A TRUNCATE discarded ``discarded`` segments (queued or kept ahead of a gap) from ``cut`` on."""
+
+    cut: int
     discarded: int
 
 
@@ -242,6 +264,12 @@ class _PendingCommand:
     sent_at: float = -math.inf
 
 
+@dataclass(frozen=True)
+class _Truncation:
+    from_seq: int
+    counter: int
+
+
 class HostSession:
     """The host's end of the protocol with one board (one node id)."""
 
@@ -263,6 +291,10 @@ class HostSession:
         self._rto_timer: float | None = None  # when the retransmission timer last (re)started
         self._commands: deque[_PendingCommand] = deque()
         self._command_counter: int | None = None
+        self._truncation: _Truncation | None = None  # queued or sent, not yet confirmed or refused
+        # the counter of a TRUNCATE sent whose effect no ACK has shown yet: until one does, an ACK
+        # cannot tell where the board's sequence stands, as the TRUNCATE may take it back
+        self._truncate_sent: int | None = None
         self._estop_until_confirmed = False
         self._estop_sent_at = -math.inf
         self._estop_counter = 0
@@ -285,6 +317,7 @@ class HostSession:
         self.state = HostState.CONNECTING
         self.info = self.limits = self.status = None
         self._acked_seq = None
+        self._truncate_sent = None
         self._last_heard = now
         self._request_info(now)
         self._request_status(now)
@@ -322,11 +355,13 @@ class HostSession:
         """How many more segments may be sent now without overrunning the board's queue.
 
         Zero until the board's sequence is known (after connecting or an abort), while an
-        ESTOP is being confirmed, and while the board is in ESTOP or FAULT.
+        ESTOP is being confirmed, while a truncation waits for the board's new sequence, and
+        while the board is in ESTOP or FAULT.
         """
         if (
             not self.ready
             or self._acked_seq is None
+            or self._truncation is not None
             or self._estop_until_confirmed
             or self.status is None
             or self.status.state in (BoardState.ESTOP, BoardState.FAULT)
@@ -360,6 +395,8 @@ class HostSession:
         """
         if kind not in STATE_COMMANDS:
             raise LocalProtocolError(f"{kind.__name__} is not a state command")
+        if kind is Truncate:
+            raise LocalProtocolError("TRUNCATE names a segment: use truncate(from_seq, now)")
         if self._command_counter is None:
             raise LocalProtocolError("not connected: the board's command counter is not known yet")
         self._command_counter = (self._command_counter + 1) % COUNTER_MODULO
@@ -367,6 +404,58 @@ class HostSession:
         self._commands.append(pending)
         self._pump_commands(now)
         return pending.counter
+
+    @property
+    def truncating(self) -> bool:
+        """A TRUNCATE is queued or sent and not yet confirmed: no segment may be sent until it is."""
+        return self._truncation is not None
+
+    @property
+    def supports_truncate(self) -> bool:
+        """The board speaks protocol 1.1 or later of our major version: a 1.0 board drops TRUNCATE unseen."""
+        return (
+            self.ready
+            and self.info is not None
+            and self.info.protocol_major == PROTOCOL_VERSION[0]
+            and self.info.protocol_minor >= Truncate.SINCE[1]
+        )
+
+    def truncate(self, from_seq: int, now: float) -> int:
+        """Replace queued segments: the board discards those from ``from_seq`` on that have not begun.
+
+        The segments in flight from ``from_seq`` on are forgotten at once and never sent again, and
+        ``window()`` stays 0 until the board's ACK confirms the TRUNCATE (sent as a state command,
+        after any pending one): then Truncated tells the last segment kept, and numbering resumes
+        after it. Returns the TRUNCATE's command counter.
+
+        Raises:
+            LocalProtocolError: not connected, a board older than 1.1, the board's sequence not known
+                yet, a truncation already pending, or ``from_seq`` after ``next_seq``.
+            FieldError: ``from_seq`` is not a sequence number.
+        """
+        if not self.supports_truncate:
+            raise LocalProtocolError("the board does not take TRUNCATE: not connected, or its protocol is before 1.1")
+        if self._acked_seq is None or self._command_counter is None:
+            raise LocalProtocolError("the board's sequence is not known yet")
+        if self._truncation is not None:
+            raise LocalProtocolError("a truncation is pending: wait for Truncated")
+        counter = (self._command_counter + 1) % COUNTER_MODULO
+        message = Truncate(counter, from_seq)
+        if seq_diff(from_seq, self._next_seq) > 0:
+            raise LocalProtocolError(f"segment {from_seq} was never sent: the next one is {self._next_seq}")
+        self._command_counter = counter
+        # Never resent: a copy sent before the TRUNCATE arrives before it (frames keep their order)
+        # and is discarded by it, and none is sent after it.
+        while self._in_flight and seq_diff(self._in_flight[-1].segment.seq, from_seq) >= 0:
+            self._in_flight.pop()
+        if not self._in_flight:
+            self._rto_timer = None
+        if seq_diff(from_seq, self._next_seq) < 0:
+            self._next_seq = from_seq  # unless the board has begun one from there: Truncated tells
+        self._truncation = _Truncation(from_seq, counter)
+        self._commands.append(_PendingCommand(message, counter))
+        self._pump_commands(now)
+        return counter
 
     def estop(self, now: float) -> Estop:
         """Emergency stop: queued ahead of everything, repeated until STATUS shows ESTOP.
@@ -378,6 +467,7 @@ class HostSession:
         self._estop_until_confirmed = True
         self._estop_sent_at = now
         self._commands.clear()
+        self._truncation = None  # the stream ends in ESTOP: no new sequence to wait for
         self._send(message, now)
         return message
 
@@ -441,7 +531,7 @@ class HostSession:
         if self._probe_due(now):
             self._request_status(now)  # its answer carries an ACK with the credit that was lost
         self._pump_commands(now)
-        events += self._expire_commands()
+        events += self._expire_commands(now)
         if now - self._last_sent >= self._heartbeat_interval():
             self._heartbeat_counter = (self._heartbeat_counter + 1) % COUNTER_MODULO
             self._send(Heartbeat(self._heartbeat_counter), now)
@@ -506,35 +596,80 @@ class HostSession:
             return
         if self._command_counter is None:
             self._command_counter = ack.command
+        predates_truncate = self._truncate_sent is not None and counter_diff(ack.command, self._truncate_sent) < 0
+        if not predates_truncate:
+            self._truncate_sent = None
+        truncation: _Truncation | None = None
         if self._commands and ack.command == self._commands[0].counter:
             done = self._commands.popleft()
             events.append(CommandConfirmed(type(done.message), done.counter))
             if isinstance(done.message, Stop):
                 events += self._abort("STOP cleared the board's queue", now, AbortCause.STOPPED)
+            elif self._truncation is not None and self._truncation.counter == done.counter:
+                truncation, self._truncation = self._truncation, None
         if self._acked_seq is None:
+            if predates_truncate:
+                return  # the TRUNCATE may still take the board's sequence back
             # the first ACK after connecting or an abort tells where the board's sequence stands
             self._acked_seq = ack.seq
             self._next_seq = seq_add(ack.seq, 1)
             self._credit = ack.credit
             self._last_credit_at = now
             return
+        if truncation is not None:
+            self._end_truncation(ack, truncation, now, events)
+            return
         if seq_diff(ack.seq, self._acked_seq) < 0:
             return  # an older ACK, overtaken by a newer one
+        newly = self._acknowledge(ack.seq, now)
+        acked = ack.seq
+        if self._truncation is not None:
+            # sent before the TRUNCATE took effect: what it counts from from_seq on may be discarded
+            ceiling = seq_add(self._truncation.from_seq, -1)
+            if seq_diff(ceiling, self._acked_seq) < 0:
+                ceiling = self._acked_seq
+            if seq_diff(acked, ceiling) > 0:
+                acked = ceiling
+        self._acked_seq = acked
+        self._credit = ack.credit
+        self._last_credit_at = now
+        if self._truncation is None and seq_diff(ack.seq, seq_add(self._next_seq, -1)) > 0:
+            self._next_seq = seq_add(ack.seq, 1)  # the board holds more than we remember sending
+        self._note_progress(ack.seq, newly, now, events)
+
+    def _end_truncation(self, ack: Ack, truncation: _Truncation, now: float, events: list[Event]) -> None:
+        """The ACK that confirms a TRUNCATE carries the board's new sequence, which may have gone back."""
+        # The board cut at from_seq, or after a segment that had begun there. Before from_seq a hole
+        # may still be open (ACK.seq lower): what is in flight there stays owed and is resent as usual.
+        last_kept = seq_add(truncation.from_seq, -1)
+        kept = ack.seq if seq_diff(ack.seq, last_kept) >= 0 else last_kept
+        newly = self._acknowledge(ack.seq, now)
+        while self._in_flight and seq_diff(self._in_flight[-1].segment.seq, kept) > 0:
+            self._in_flight.pop()
+        if not self._in_flight:
+            self._rto_timer = None
+        self._acked_seq = ack.seq
+        self._next_seq = seq_add(kept, 1)
+        self._credit = ack.credit
+        self._last_credit_at = now
+        self._note_progress(ack.seq, newly, now, events)
+        events.append(Truncated(truncation.from_seq, kept, truncation.counter))
+
+    def _acknowledge(self, seq: int, now: float) -> int:
+        """Take the segments up to ``seq`` out of flight; returns how many."""
         newly = 0
-        while self._in_flight and seq_diff(self._in_flight[0].segment.seq, ack.seq) <= 0:
+        while self._in_flight and seq_diff(self._in_flight[0].segment.seq, seq) <= 0:
             sample = self._in_flight.popleft()
             if not sample.retransmitted:  # Karn: a retransmitted segment's RTT is ambiguous
                 self._rtt_sample(now - sample.sent_at)
             newly += 1
-        self._acked_seq = ack.seq
-        self._credit = ack.credit
-        self._last_credit_at = now
-        if seq_diff(ack.seq, seq_add(self._next_seq, -1)) > 0:
-            self._next_seq = seq_add(ack.seq, 1)  # the board holds more than we remember sending
+        return newly
+
+    def _note_progress(self, seq: int, newly: int, now: float, events: list[Event]) -> None:
         if newly:
             self._timeouts = 0
             self._rto_timer = now if self._in_flight else None  # RFC 6298: restart on new data acked
-            events.append(Acknowledged(ack.seq, newly))
+            events.append(Acknowledged(seq, newly))
 
     def _on_nack(self, nack: Nack, now: float, events: list[Event]) -> None:
         if not self._boot_matches(nack.boot_lo, now):
@@ -544,6 +679,7 @@ class HostSession:
             if self._commands and self._commands[0].counter == nack.ref:
                 failed = self._commands.popleft()
                 events.append(CommandFailed(type(failed.message), failed.counter, nack.reason.name))
+                events += self._truncation_failed(failed, nack.reason.name, now)
             return
         if nack.reason is NackReason.GAP or nack.reason is NackReason.QUEUE_FULL:
             self._resend(nack.ref, now)
@@ -614,6 +750,12 @@ class HostSession:
     def _abort(self, reason: str, now: float, cause: AbortCause) -> list[Event]:
         self._in_flight.clear()
         self._rto_timer = None
+        self._truncation = None
+        # a TRUNCATE not sent yet must not cut the next stream; one sent is repeated until confirmed,
+        # and until then no ACK tells the board's sequence (see _truncate_sent)
+        self._commands = deque(
+            c for i, c in enumerate(self._commands) if not isinstance(c.message, Truncate) or (i == 0 and c.attempts)
+        )
         next_seq = self._next_seq
         self._acked_seq = None  # resume from the board's own count, learnt from its next ACK
         self._request_status(now)
@@ -622,6 +764,8 @@ class HostSession:
     def _lose(self, reason: str, now: float) -> list[Event]:
         self.state = HostState.LOST
         self._commands.clear()
+        self._truncation = None
+        self._truncate_sent = None
         self._in_flight.clear()
         self._rto_timer = None
         self._acked_seq = None
@@ -682,12 +826,27 @@ class HostSession:
             head.sent_at = now
             head.attempts += 1
             self._send(head.message, now)
+            if isinstance(head.message, Truncate):
+                self._truncate_sent = head.counter
 
-    def _expire_commands(self) -> list[Event]:
+    def _expire_commands(self, now: float) -> list[Event]:
         if self._commands and self._commands[0].attempts > self.config.command_attempts:
             failed = self._commands.popleft()
-            return [CommandFailed(type(failed.message), failed.counter, "no confirmation from the board")]
+            reason = "no confirmation from the board"
+            return [
+                CommandFailed(type(failed.message), failed.counter, reason),
+                *self._truncation_failed(failed, reason, now),
+            ]
         return []
+
+    def _truncation_failed(self, failed: _PendingCommand, reason: str, now: float) -> list[Event]:
+        """A TRUNCATE refused or unconfirmed: what the board holds from from_seq on is unknown, so the stream ends."""
+        if not isinstance(failed.message, Truncate):
+            return []
+        self._truncate_sent = None
+        if self._truncation is None or self._truncation.counter != failed.counter:
+            return []  # the stream was aborted already
+        return self._abort(f"TRUNCATE failed: {reason}", now, AbortCause.REJECTED)
 
 
 # --- the board side --------------------------------------------------------------------------------
@@ -720,6 +879,7 @@ class BoardStats:
     duplicates: int = 0
     gaps: int = 0
     rejected: int = 0
+    too_new: int = 0  # messages of a later minor version than the board's: dropped as unknown types
 
 
 class BoardSession:
@@ -802,6 +962,10 @@ class BoardSession:
     def receive(self, message: Message, now: float) -> list[Event]:
         """Take one message from the host; board-to-host messages (other boards') are ignored."""
         if message.DIRECTION is not Direction.HOST_TO_BOARD:
+            return []
+        if self.config.protocol < message.SINCE:
+            # a board of an older version cannot even decode it: an unknown type, dropped unanswered
+            self.stats.too_new += 1
             return []
         self.stats.frames_received += 1
         events: list[Event] = []
@@ -949,6 +1113,14 @@ class BoardSession:
             moves[BoardState.ESTOP] = moves[BoardState.FAULT] = BoardState.IDLE
         self._command(message.command, now, events, moves, clears_faults=True)
 
+    def _on_truncate(self, message: Truncate, now: float, events: list[Event]) -> None:
+        moves: dict[BoardState, BoardState | None] = {
+            BoardState.IDLE: None,
+            BoardState.RUNNING: None,
+            BoardState.HOLD: None,
+        }
+        self._command(message.command, now, events, moves, truncates_from=message.from_seq)
+
     # --- helpers -----------------------------------------------------------------------------------
 
     def _command(
@@ -960,6 +1132,7 @@ class BoardSession:
         *,
         clears_queue: bool = False,
         clears_faults: bool = False,
+        truncates_from: int | None = None,
     ) -> None:
         """Apply a state command once: a repeat is answered as the original was, a stale one ignored."""
         age = counter_diff(counter, self._last_command)
@@ -979,6 +1152,8 @@ class BoardSession:
             target = moves[self.state]
             if clears_queue:
                 self._clear_queue(events)
+            if truncates_from is not None:
+                self._truncate(truncates_from, events)
             if clears_faults and target is BoardState.IDLE:
                 self.faults = Faults.NONE
             if target is not None and target is not self.state:
@@ -1033,6 +1208,28 @@ class BoardSession:
         # segments kept ahead of a gap are dropped too; the host resends from ACK.seq + 1
         self.early.clear()
         self._missing.clear()
+
+    def _truncate(self, from_seq: int, events: list[Event]) -> None:
+        """Discard what has not begun from ``from_seq`` on: a segment that has begun always finishes."""
+        begun = self.state in (BoardState.RUNNING, BoardState.HOLD) and bool(self.queue)
+        if self.queue:
+            first_discardable = seq_add(self.queue[0].seq, 1) if begun else self.queue[0].seq
+        else:
+            first_discardable = self.expected_seq
+        cut = from_seq if seq_diff(from_seq, first_discardable) >= 0 else first_discardable
+        discarded = 0
+        while self.queue and seq_diff(self.queue[-1].seq, cut) >= 0:
+            self.queue.pop()
+            discarded += 1
+        for seq in [seq for seq in self.early if seq_diff(seq, cut) >= 0]:
+            del self.early[seq]
+            discarded += 1
+        for seq in [seq for seq in self._missing if seq_diff(seq, cut) >= 0]:
+            del self._missing[seq]
+        if seq_diff(cut, self.expected_seq) < 0:
+            self.expected_seq = cut  # the host numbers its next segment from here
+        # holes before the cut stay open and are still asked for: the host still owes those
+        events.append(QueueTruncated(cut, discarded))
 
     def _enter_fault(self, code: FaultCode, now: float, reason: str) -> list[Event]:
         events: list[Event] = []

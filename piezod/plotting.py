@@ -76,9 +76,11 @@ def draw_plan(
     legend_at: Literal["best", "lower left"] = "best",
     measured: np.ndarray | None = None,
     measured_label: str = "measured",
+    replans: np.ndarray | None = None,
 ) -> None:
     """Draw one plan on ``ax``: curve, tube, legs by sector, start and goal, the path executed (estimated) and the
-    positions measured if given, each in a style of its own."""
+    positions measured if given, each in a style of its own. With ``replans`` (a closed-loop job: where each
+    re-plan started) the plan is drawn faintly: it is the open-loop plan, which the robot did not drive."""
     epsilon = plan.settings.epsilon
     centre, upper, lower = tube_lines(curve, epsilon)
     outline = tube_outline(curve, epsilon)
@@ -95,7 +97,9 @@ def draw_plan(
         colour = _SECTOR_COLOURS[(j - 1) % len(_SECTOR_COLOURS)]
         xs = np.column_stack((segments[:, :, 0], np.full(len(segments), np.nan))).ravel()
         ys = np.column_stack((segments[:, :, 1], np.full(len(segments), np.nan))).ravel()
-        ax.plot(xs, ys, color=colour, linewidth=1.4, label=f"sector {j} (γ = {angles[j - 1]:g}°)")
+        label = f"sector {j} (γ = {angles[j - 1]:g}°)" + (", open-loop plan" if replans is not None else "")
+        ax.plot(xs, ys, color=colour, linewidth=1.4 if replans is None else 0.9,
+                alpha=1.0 if replans is None else 0.35, label=label)  # fmt: skip
     if executed is not None and len(executed):
         # dashed over the legs, so that where the two agree both stay visible; a long path is thinned for the
         # picture (10⁶ points would take matplotlib seconds and show nothing more)
@@ -105,6 +109,10 @@ def draw_plan(
                 marker=marker, markersize=2.5, label=executed_label)  # fmt: skip
     if measured is not None and len(measured):
         _draw_measured(ax, measured, measured_label)
+    if replans is not None and len(replans):
+        shown = replans[:: max(1, len(replans) // MAX_DRAWN_POINTS)]
+        ax.plot(shown[:, 0], shown[:, 1], color="black", marker="x", markersize=3, markeredgewidth=0.7,
+                linestyle="none", label=f"re-planned from ({len(replans)})")  # fmt: skip
     if plan.start_point is not None:
         ax.plot(*plan.start_point, marker="o", color="#2ca02c", markersize=6, linestyle="none", label="start")
     goal = centre[-1]
@@ -174,6 +182,7 @@ def plan_png(
     measured: np.ndarray | None = None,
     measured_label: str = "measured",
     noise_um: float | None = None,
+    replans: np.ndarray | None = None,
     dpi: int = 110,
 ) -> bytes:
     """A job's picture as PNG bytes: the plan with ``title`` (the job and its state) above it, an inset of its
@@ -184,7 +193,7 @@ def plan_png(
     """
     figure = job_figure(
         build_curve(), plan, title=title, unit=unit, executed=executed, executed_label=executed_label,
-        measured=measured, measured_label=measured_label, noise_um=noise_um,
+        measured=measured, measured_label=measured_label, noise_um=noise_um, replans=replans,
     )  # fmt: skip
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=dpi)
@@ -202,6 +211,7 @@ def job_figure(
     measured: np.ndarray | None = None,
     measured_label: str = "measured",
     noise_um: float | None = None,
+    replans: np.ndarray | None = None,
 ) -> Figure:
     """``plan_png``'s figure: the plan and its worst stretch above, the deviation along the curve below (of the
     planned legs, the estimate and, sample by sample, the measured positions)."""
@@ -209,11 +219,12 @@ def job_figure(
     grid = figure.add_gridspec(2, 1, height_ratios=(2.2, 1))
     top, bottom = figure.add_subplot(grid[0]), figure.add_subplot(grid[1])
     draw_plan(top, curve, plan, unit=unit, executed=executed, executed_label=executed_label, legend_at="lower left",
-              measured=measured, measured_label=measured_label)  # fmt: skip
+              measured=measured, measured_label=measured_label, replans=replans)  # fmt: skip
     top.set_title(f"{title}\n{top.get_title()}", fontsize=9)
     epsilon = plan.settings.epsilon
     planned = deviation_profile(curve, plan.path(), epsilon)
-    bottom.plot(*planned.envelope(), color="#1f77b4", linewidth=0.9, label="planned legs")
+    bottom.plot(*planned.envelope(), color="#1f77b4", linewidth=0.9, alpha=1.0 if replans is None else 0.35,
+                label="planned legs" if replans is None else "open-loop plan (not driven)")  # fmt: skip
     worst = planned
     if executed is not None and len(executed) > 1:
         done = deviation_profile(curve, executed, epsilon)
@@ -247,7 +258,7 @@ def job_figure(
     bottom.legend(fontsize=7, loc="upper right")
     where = f"worst {worst.worst_um:.4g} {unit} at {worst.worst_arc_um:.4g} {unit} along the curve"
     bottom.set_title(f"deviation from the curve: {where}", fontsize=9)
-    _inset_of_worst(top, curve, plan, executed, worst, unit, measured)
+    _inset_of_worst(top, curve, plan, executed, worst, unit, measured, faint_plan=replans is not None)
     return figure
 
 
@@ -326,8 +337,10 @@ def _inset_of_worst(
     worst: DeviationProfile,
     unit: str,
     measured: np.ndarray | None = None,
+    faint_plan: bool = False,
 ) -> None:
-    """A close look at the worst stretch: ±6 ε around its point, with a tube drawn finely there."""
+    """A close look at the worst stretch: ±6 ε around its point, with a tube drawn finely there (the plan
+    ``faint_plan`` when the robot did not drive it: a closed loop re-planned it as it went)."""
     epsilon = plan.settings.epsilon
     cx, cy = worst.worst_point_um
     half = 6 * epsilon
@@ -345,7 +358,8 @@ def _inset_of_worst(
         if mask.any():
             xs = np.column_stack((plan.starts[mask, 0], plan.ends[mask, 0], np.full(mask.sum(), np.nan))).ravel()
             ys = np.column_stack((plan.starts[mask, 1], plan.ends[mask, 1], np.full(mask.sum(), np.nan))).ravel()
-            inset.plot(xs, ys, color=_SECTOR_COLOURS[(j - 1) % len(_SECTOR_COLOURS)], linewidth=1.2)
+            inset.plot(xs, ys, color=_SECTOR_COLOURS[(j - 1) % len(_SECTOR_COLOURS)], linewidth=1.2,
+                       alpha=0.35 if faint_plan else 1.0)  # fmt: skip
     if executed is not None and len(executed) > 1:
         inset.plot(executed[:, 0], executed[:, 1], color="#4b0082", linewidth=0.8, linestyle=(0, (2, 2)))
     if measured is not None and len(measured):

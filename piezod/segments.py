@@ -46,6 +46,7 @@ class Calibration:
     max_duration_us: int = MAX_SEGMENT_DURATION_US
     dead_time_us: int = 0  # the board's switching time between segments (time only, no motion)
     direction_deg: tuple[float, ...] | None = None  # one per sector, calibrated; None: the even spread from α
+    threshold_v: float = 0.0  # below this amplitude the robot does not move (speed ∝ amplitude above it)
     speeds: tuple[float, ...] = field(init=False, repr=False)
     law: MotionLaw = field(init=False, repr=False, compare=False)
 
@@ -91,13 +92,19 @@ class Calibration:
             )
         if self.dead_time_us < 0:
             raise ParameterError("dead_time_us must be ≥ 0", field="dead_time_us")
+        threshold = finite_number(self.threshold_v, "threshold_v", ParameterError)
+        if not 0 <= threshold < amplitude:
+            raise ParameterError(
+                f"amplitude_v {amplitude:g} V is below the threshold of {threshold:g} V: the robot would not move",
+                field="amplitude_v",
+            )
         directions = None if self.direction_deg is None else check_directions_deg(self.direction_deg, self.sectors)
         object.__setattr__(self, "direction_deg", directions)
         object.__setattr__(self, "speeds", speeds)
         object.__setattr__(self, "frequency_hz", int(frequency))
         object.__setattr__(self, "amplitude_v", round(amplitude, 1))
         law = MotionLaw(self.sectors, self.alpha_deg, speeds, self.reference_amplitude_v,
-                        self.reference_frequency_hz, self.resonance_hz, self.quality_factor,
+                        self.reference_frequency_hz, self.resonance_hz, self.quality_factor, threshold,
                         directions_deg=directions)  # fmt: skip
         object.__setattr__(self, "law", law)
 

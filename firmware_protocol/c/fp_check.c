@@ -39,6 +39,7 @@
 static const char *const TYPE_NAMES[PZ_TYPE_COUNT] = {
     "ESTOP", "FAULT", "STOP", "HOLD", "NACK", "ACK", "SEGMENT", "RESUME", "START",
     "CLEAR_FAULT", "HEARTBEAT", "STATUS", "POSITION", "GET_STATUS", "GET_INFO", "INFO", "LIMITS",
+    "TRUNCATE",
 };
 
 /* field names of messages.py, in layout order */
@@ -61,6 +62,7 @@ static const char *const FIELD_NAMES[PZ_TYPE_COUNT][MAX_FIELDS] = {
     {"protocol_major", "protocol_minor", "firmware_major", "firmware_minor", "firmware_patch", "sectors",
      "boot_id"},
     {"max_amplitude_v", "min_frequency_hz", "max_frequency_hz", "queue_capacity", "watchdog_ms"},
+    {"command", "from_seq"},
 };
 
 static int field_count(int type)
@@ -116,6 +118,7 @@ static void get_raw(const pz_message *m, long long v[MAX_FIELDS])
         v[0] = m->u.limits.max_amplitude_dv; v[1] = m->u.limits.min_frequency_hz;
         v[2] = m->u.limits.max_frequency_hz; v[3] = m->u.limits.queue_capacity; v[4] = m->u.limits.watchdog_ms;
         break;
+    case PZ_TYPE_TRUNCATE: v[0] = m->u.truncate.command; v[1] = m->u.truncate.from_seq; break;
     default: break;
     }
 }
@@ -174,6 +177,7 @@ static void set_raw(pz_message *m, const long long v[MAX_FIELDS])
         m->u.limits.max_frequency_hz = (uint32_t)v[2]; m->u.limits.queue_capacity = (uint8_t)v[3];
         m->u.limits.watchdog_ms = (uint16_t)v[4];
         break;
+    case PZ_TYPE_TRUNCATE: m->u.truncate.command = (uint8_t)v[0]; m->u.truncate.from_seq = (uint16_t)v[1]; break;
     default: break;
     }
 }

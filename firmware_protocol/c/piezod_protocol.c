@@ -130,13 +130,17 @@ static const pz_field LIMITS_FIELDS[] = {
     PZ_FIELD(limits.queue_capacity, 44, 8, 1, PZ_ONES(8)),
     PZ_FIELD(limits.watchdog_ms, 52, 12, 1, PZ_ONES(12)),
 };
+static const pz_field TRUNCATE_FIELDS[] = {
+    PZ_FIELD(truncate.command, 0, 8, 0, PZ_ONES(8)),
+    PZ_FIELD(truncate.from_seq, 8, PZ_SEQ_BITS, 0, PZ_ONES(PZ_SEQ_BITS)),
+};
 
 /* Bit t set: type t is sent by the host, so node 31 (broadcast) is allowed for it. */
 #define PZ_HOST_TO_BOARD_TYPES                                                                       \
     ((1ul << PZ_TYPE_ESTOP) | (1ul << PZ_TYPE_STOP) | (1ul << PZ_TYPE_HOLD) |                      \
      (1ul << PZ_TYPE_SEGMENT) | (1ul << PZ_TYPE_RESUME) | (1ul << PZ_TYPE_START) |                \
      (1ul << PZ_TYPE_CLEAR_FAULT) | (1ul << PZ_TYPE_HEARTBEAT) | (1ul << PZ_TYPE_GET_STATUS) |     \
-     (1ul << PZ_TYPE_GET_INFO))
+     (1ul << PZ_TYPE_GET_INFO) | (1ul << PZ_TYPE_TRUNCATE))
 
 /* The layout of `type` and its field count, or NULL for an unknown type. A switch rather
  * than a table of pointers keeps every constant in read-only memory, relocations or not. */
@@ -164,6 +168,7 @@ static const pz_field *layout_of(uint8_t type, size_t *count)
         PZ_LAYOUT(PZ_TYPE_GET_INFO, GET_INFO_FIELDS);
         PZ_LAYOUT(PZ_TYPE_INFO, INFO_FIELDS);
         PZ_LAYOUT(PZ_TYPE_LIMITS, LIMITS_FIELDS);
+        PZ_LAYOUT(PZ_TYPE_TRUNCATE, TRUNCATE_FIELDS);
     default:
         *count = 0;
         return NULL;

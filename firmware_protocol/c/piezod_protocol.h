@@ -1,6 +1,6 @@
 /*
  * piezod_protocol.h - C99 reference codec for the board side of the piezod
- * host <-> driver-board frame protocol, version 1.0.
+ * host <-> driver-board frame protocol, version 1.1.
  *
  * The Python package firmware_protocol (messages.py, can_codec.py,
  * serial_framing.py) is the specification; this codec accepts and rejects
@@ -27,7 +27,7 @@ extern "C" {
 /* --- protocol constants ------------------------------------------------------------------------ */
 
 #define PZ_PROTOCOL_MAJOR 1
-#define PZ_PROTOCOL_MINOR 0
+#define PZ_PROTOCOL_MINOR 1
 
 #define PZ_NODE_BITS 5
 #define PZ_NODE_MASK 0x1Fu
@@ -69,7 +69,8 @@ extern "C" {
 #define PZ_TYPE_GET_INFO 0x0E
 #define PZ_TYPE_INFO 0x0F
 #define PZ_TYPE_LIMITS 0x10
-#define PZ_TYPE_COUNT 17 /* types are 0 .. PZ_TYPE_COUNT - 1; anything else is unknown */
+#define PZ_TYPE_TRUNCATE 0x11 /* since 1.1: a 1.0 board drops it as unknown */
+#define PZ_TYPE_COUNT 18 /* types are 0 .. PZ_TYPE_COUNT - 1; anything else is unknown */
 
 /* --- enumerations (messages.py: BoardState, FaultCode, Faults, NackReason) ---------------------- */
 
@@ -143,6 +144,13 @@ typedef struct {
     uint8_t host_major; /* the host's protocol version */
     uint8_t host_minor;
 } pz_get_info;
+
+/* since 1.1: a state command (applied once per counter) that discards the queued segments from
+ * from_seq on that have not begun; answered with STATUS and the ACK of the new sequence */
+typedef struct {
+    uint8_t command;
+    uint16_t from_seq; /* 13 bits */
+} pz_truncate;
 
 /* board to host */
 
@@ -222,6 +230,7 @@ typedef struct {
         pz_get_info get_info;
         pz_info info;
         pz_limits limits;
+        pz_truncate truncate;
     } u;
 } pz_message;
 

@@ -63,6 +63,60 @@ class CurveBriefOut(BaseModel):
     description: str = Field(description="one line, with its units: 'y = sin(x), x from -3.14 to 3.14 µm'")
 
 
+class CorrectionRuleOut(BaseModel):
+    threshold_um: float = Field(description="a predicted switching point this far from the planned one re-plans")
+    margin_um: float = Field(description="threshold + 3σ + the robot's stray over the feedback delay")
+    epsilon_plan_um: float = Field(description="ε − margin: the tube the legs are planned in")
+    speed_um_s: float = Field(description="the fastest sector's speed at the amplitude used")
+    feedback_delay_s: float = Field(description="the tracker's latency + 1/rate + the board's lead")
+    slowed_from_um_s: float | None = Field(description="the speed at the job's own amplitude, when it was lowered")
+
+
+class TrackingOut(BaseModel):
+    """How a job used its robot's tracker: open loop (the plan as planned) or closed loop, and what it did."""
+
+    mode: Literal["open", "closed"]
+    why: str | None = Field(default=None, description="why open loop (as asked, no tracker, or ε too tight for it)")
+    amplitude_v: float | None = Field(default=None, description="the excitation used (lowered if the tracker is slow)")
+    speed_um_s: float | None = None
+    rule: CorrectionRuleOut | None = None
+    board_queue: str | None = Field(default=None, description="truncate, or short (a board without TRUNCATE)")
+    replans: int | None = None
+    replans_by_reason: dict[str, int] | None = None
+    legs_executed: int | None = Field(
+        default=None, description="legs as the robot drove them: runs of one sector (a re-plan may keep the sector)"
+    )
+    goal_approaches: int | None = None
+    correction_latency_p50_s: float | None = Field(
+        default=None, description="from the measurement's arrival to the first new segment sent to the board"
+    )
+    correction_latency_max_s: float | None = None
+    velocities: dict[str, list[float] | list[int]] | None = Field(
+        default=None, description="each sector's direction and speed as the loop learnt them, with the samples"
+    )
+
+
+class ReplanOut(BaseModel):
+    at: float = Field(description="when it was decided, Unix s")
+    from_um: list[float] = Field(description="where the new legs start: the robot's position predicted at the cut")
+    reason: str = Field(
+        description="deviation, switching point, goal, resumed, kept more (the board had begun more than planned)"
+    )
+    legs_replaced: int
+    legs_new: int
+    from_seq: int | None = Field(description="the board's segments from this one on were discarded (None: none)")
+    deviation_um: float = Field(description="of the predicted switching point from the planned one")
+    measured_at: float | None = Field(default=None, description="the exposure of the measurement it came from")
+    first_seq: int | None = Field(default=None, description="the first new segment sent, once sent")
+    first_sent_at: float | None = Field(default=None, description="when it was sent, Unix s")
+
+
+class ReplansOut(BaseModel):
+    job: int
+    replans: list[ReplanOut]
+    total: int
+
+
 class JobSummaryOut(BaseModel):
     """A job as listings show it: small, whatever its curve (the request itself is in GET /v1/jobs/{id})."""
 
@@ -77,6 +131,7 @@ class JobSummaryOut(BaseModel):
     timings: TimingsOut
     plan: dict[str, Any] | None = Field(description="the plan's summary once planned")
     quality: QualityOut | None = Field(description="the verdict on the measured path, once the job ran with a tracker")
+    tracking: TrackingOut | None = Field(default=None, description="open or closed loop, once it ran")
 
 
 class JobOut(JobSummaryOut):

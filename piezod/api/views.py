@@ -76,6 +76,7 @@ def job_summary(view: JobView, *, full_plan: bool = False) -> dict[str, Any]:
         },
         "plan": plan,
         "quality": job.quality,
+        "tracking": job.tracking,
     }
 
 

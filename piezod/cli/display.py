@@ -51,7 +51,28 @@ def format_summary(job: JobOut) -> str:
         f"job {job['id']} {job['state']}: {job['reason']}\n"
         f"segments {_done_total(p)} executed ({p['segments_sent']} sent), "
         f"estimated end {_point(p['estimated_position_um'])} µm, {ran}\n"
-        f"{verdict_line(job)}"
+        f"{verdict_line(job)}" + (f"\n{line}" if (line := tracking_line(job)) else "")
+    )
+
+
+def tracking_line(job: JobSummaryOut) -> str:
+    """'closed loop at 200 µm/s, 40 V: 173 re-plans (148 deviation, 21 switching point), 77 legs, ...' or ''."""
+    t = job.get("tracking")
+    if not t:
+        return ""
+    if t["mode"] == "open":
+        return f"tracking: open loop, the plan as planned ({t.get('why') or 'as asked'})"
+    rule = t.get("rule") or {}
+    reasons = ", ".join(f"{n} {why}" for why, n in sorted((t.get("replans_by_reason") or {}).items()))
+    slowed = f" (slowed from {rule['slowed_from_um_s']:.4g})" if rule.get("slowed_from_um_s") else ""
+    latency = t.get("correction_latency_p50_s")
+    return (
+        f"tracking: closed loop at {t.get('speed_um_s', 0):.4g} µm/s{slowed}, {t.get('amplitude_v', 0):g} V, legs "
+        f"planned in ε − {rule.get('margin_um', 0):.3g} µm; {t.get('replans', 0)} re-plans"
+        + (f" ({reasons})" if reasons else "")
+        + f", {t.get('legs_executed', 0)} legs executed"
+        + (f", correction {1000 * latency:.1f} ms (median)" if latency is not None else "")
+        + ("" if t.get("board_queue") == "truncate" else f"; board queue {t.get('board_queue')}")
     )
 
 
@@ -205,6 +226,7 @@ def format_job(job: JobOut) -> str:
         f"progress:  {_done_total(p)} segments executed ({p['segments_sent']} sent, {p['segments_acked']} acknowledged)"
         f", leg {p['leg']}, estimated at {_point(p['estimated_position_um'])} µm",
         f"verdict:   {verdict_line(job)}",
+        f"tracking:  {tracking_line(job).removeprefix('tracking: ') or 'not yet'}",
         f"created:   {_local(t['created_at'])}, started {_local(t['started_at'])}, finished {_local(t['finished_at'])}",
         f"duration:  {_seconds(t['running_s'])} running (estimated {_seconds(t['estimated_duration_s'])})",
     ]

@@ -21,7 +21,7 @@ import signal
 import time
 from pathlib import Path
 
-from firmware_protocol import BoardConfig
+from firmware_protocol import PROTOCOL_VERSION, BoardConfig
 from piezod.emulator.board import Emulator, EmulatorConfig
 from piezod.emulator.motion import MotionConfig
 from piezod.emulator.tracker import TrackerFeed, TrackerFeedConfig, TrackerServer
@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     board.add_argument("--queue", type=int, default=64, help="queue capacity (default 64)")
     board.add_argument("--watchdog-ms", type=int, default=500, help="watchdog time T (default 500 ms)")
     board.add_argument("--max-amplitude", type=float, default=60.0, help="largest amplitude accepted, V (default 60)")
+    board.add_argument(
+        "--protocol-minor", type=int, default=PROTOCOL_VERSION[1], choices=range(PROTOCOL_VERSION[1] + 1),
+        help=f"the protocol minor version it speaks (default {PROTOCOL_VERSION[1]}; 0: a board without TRUNCATE)",
+    )  # fmt: skip
     robot = parser.add_argument_group("robot")
     robot.add_argument("--alpha", type=float, default=0.0, help="angle of sector 1, degrees (default 0)")
     robot.add_argument("--speed", type=float, nargs="+", default=[200.0],
@@ -98,6 +102,7 @@ def build(args: argparse.Namespace) -> tuple[Emulator, Link, str]:
             watchdog_ms=args.watchdog_ms,
             max_amplitude_v=args.max_amplitude,
             has_position=True,
+            protocol=(PROTOCOL_VERSION[0], args.protocol_minor),
         ),
         motion=MotionConfig(
             sectors=args.sectors,

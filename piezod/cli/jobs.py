@@ -119,6 +119,10 @@ def _add_submit_arguments(parser: argparse.ArgumentParser) -> None:
     job.add_argument("--amplitude", type=float, metavar="V", help="excitation amplitude (default: the robot's)")
     job.add_argument("--frequency", type=int, metavar="HZ", help="excitation frequency (default: the robot's)")
     job.add_argument("--name", help="a label for people")
+    job.add_argument(
+        "--tracking", choices=("open", "closed"),
+        help="closed: re-plan from where the tracker measures the robot (default with a tracker); open: as planned",
+    )  # fmt: skip
     parser.add_argument("--detach", action="store_true", help="submit and return at once instead of following the job")
 
 
@@ -160,6 +164,7 @@ def job_body_from_args(args: argparse.Namespace, stdin: TextIO) -> dict[str, Any
         "amplitude_v": args.amplitude,
         "frequency_hz": args.frequency,
         "name": args.name,
+        "tracking": args.tracking,
     }
     body.update({k: v for k, v in overrides.items() if v is not None})
     return body

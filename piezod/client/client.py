@@ -12,7 +12,7 @@ import json
 import re
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from typing import Any, TypedDict, cast
+from typing import Any, NotRequired, TypedDict, cast
 from urllib.parse import quote
 
 import httpx
@@ -52,6 +52,22 @@ class QualityOut(TypedDict):
     worst_t: float
 
 
+class TrackingOut(TypedDict, total=False):
+    mode: str  # "open" or "closed"
+    why: str
+    amplitude_v: float
+    speed_um_s: float
+    rule: dict[str, float | None]
+    board_queue: str
+    replans: int
+    replans_by_reason: dict[str, int]
+    legs_executed: int
+    goal_approaches: int
+    correction_latency_p50_s: float | None
+    correction_latency_max_s: float | None
+    velocities: dict[str, list[float]]
+
+
 class TimingsOut(TypedDict):
     created_at: float
     updated_at: float
@@ -78,6 +94,7 @@ class JobSummaryOut(TypedDict):
     timings: TimingsOut
     plan: dict[str, Any] | None
     quality: QualityOut | None
+    tracking: NotRequired[TrackingOut | None]  # from daemons that have closed-loop tracking
 
 
 class JobOut(JobSummaryOut):
@@ -368,6 +385,11 @@ class PiezodClient:
         """What the job's robot did: its measured samples and the verdict on them (``source`` says whether they
         were measured, or are the estimate of a robot without a tracker)."""
         return cast(TraceOut, self._json("GET", f"/v1/jobs/{int(job_id)}/trace"))
+
+    def replans(self, job_id: int, *, limit: int = 1000, offset: int = 0) -> dict[str, Any]:
+        """A closed-loop job's re-plans: ``{"job", "replans": [{"at", "from_um", "reason", ...}], "total"}``."""
+        params = {"limit": int(limit), "offset": int(offset)}
+        return cast(dict[str, Any], self._json("GET", f"/v1/jobs/{int(job_id)}/replans", params=params))
 
     def trace_csv(self, job_id: int) -> str:
         """The same samples, ``t,x_um,y_um,segment`` per line (an estimate's ``t`` is empty)."""

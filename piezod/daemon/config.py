@@ -32,7 +32,9 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from firmware_protocol import PROTOCOL_VERSION
 from piezod.errors import ConfigError, InputError
+from piezod.jobs.closed_loop import ClosedLoopOptions
 from piezod.links import LinkSpec
 from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
 from piezod.segments import Calibration
@@ -65,6 +67,7 @@ class CalibrationConfig(_Strict):
     min_duration_us: int = Field(default=1, ge=1)
     max_duration_us: int | None = Field(default=None, ge=1)
     dead_time_us: int = Field(default=0, ge=0)
+    threshold_v: float = Field(default=5.0, ge=0, description="below this amplitude the robot does not move")
 
     def build(self) -> Calibration:
         options: dict[str, Any] = self.model_dump(exclude={"speed_um_s", "max_duration_us"})
@@ -80,6 +83,10 @@ class EmulatorSettings(_Strict):
     execution_speed: float = Field(default=1.0, gt=0, description="segments run this many times faster")
     queue_capacity: int = Field(default=64, ge=1, le=255)
     watchdog_ms: int = Field(default=500, ge=1, le=4095)
+    protocol_minor: int = Field(
+        default=PROTOCOL_VERSION[1], ge=0, le=PROTOCOL_VERSION[1],
+        description="the board's protocol minor version: 0 plays a board without TRUNCATE",
+    )  # fmt: skip
     speed_scatter: float = Field(default=0.0, ge=0)
     direction_scatter_deg: float = Field(default=0.0, ge=0)
     slip_um: float = Field(default=0.0, ge=0)
@@ -117,6 +124,7 @@ class TrackerConfig(_Strict):
     noise_um: float = Field(default=0.05, ge=0, description="the tracker's own 1-σ noise")
     latency_ms: float = Field(default=10.0, ge=0, description="from the exposure to the line arriving")
     timeout_ms: float = Field(default=500.0, gt=0, description="no measurement for this long: stale")
+    rate_hz: float = Field(default=100.0, gt=0, le=10_000, description="measurements per second")
     id: str | None = Field(default=None, min_length=1, description="this robot's id on a stream shared by several")
 
     @model_validator(mode="after")
@@ -134,8 +142,38 @@ class TrackerConfig(_Strict):
     def settings(self) -> TrackerSettings:
         frame = TrackerFrame(self.rotation_deg, self.scale, self.offset_um)
         return TrackerSettings(
-            self.source, frame, self.noise_um, self.latency_ms / 1000, self.timeout_ms / 1000, robot_id=self.id
+            self.source,
+            frame,
+            self.noise_um,
+            self.latency_ms / 1000,
+            self.timeout_ms / 1000,
+            self.rate_hz,
+            robot_id=self.id,
         )
+
+
+class ClosedLoopConfig(_Strict):
+    """How a robot's closed-loop jobs correct its motion (see piezod.control.rule for the rule)."""
+
+    hard_limit_epsilons: float = Field(
+        default=2.0, gt=1, le=100, description="a deviation beyond this many ε holds the job"
+    )
+    segment_ms: float = Field(
+        default=5.0, ge=0.1, le=1000, description="the longest segment: the grain of a correction"
+    )
+    lead_ms: float = Field(
+        default=12.0, ge=0, le=1000, description="a re-plan keeps the segments that begin within this"
+    )
+    queue_ms: float = Field(
+        default=100.0, gt=0, le=10_000, description="excitation queued ahead (boards with TRUNCATE)"
+    )
+    robot_error_deg: float = Field(
+        default=14.0, ge=0, lt=60, description="direction and speed error the margin allows for"
+    )
+    legs_ahead: int = Field(default=3, ge=1, le=50, description="legs planned ahead at each re-plan")
+
+    def options(self) -> ClosedLoopOptions:
+        return ClosedLoopOptions(**self.model_dump())
 
 
 class RobotConfig(_Strict):
@@ -154,6 +192,7 @@ class RobotConfig(_Strict):
     start_tolerance_um: float | None = Field(
         default=None, gt=0, description="a job whose start is further from the measured robot is refused (default ε/2)"
     )
+    closed_loop: ClosedLoopConfig = Field(default_factory=lambda: ClosedLoopConfig())
 
     @model_validator(mode="after")
     def _check_link(self) -> RobotConfig:
@@ -180,7 +219,12 @@ class RobotConfig(_Strict):
             return settings
         if self.emulated and self.emulator.tracker:
             e = self.emulator
-            return TrackerSettings("emulator", noise_um=e.tracker_noise_um, latency_s=e.tracker_latency_ms / 1000)
+            return TrackerSettings(
+                "emulator",
+                noise_um=e.tracker_noise_um,
+                latency_s=e.tracker_latency_ms / 1000,
+                rate_hz=e.tracker_rate_hz,
+            )
         return None
 
     @property

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from firmware_protocol import BoardConfig
+from firmware_protocol import PROTOCOL_VERSION, BoardConfig
 from piezod.daemon.config import PiezodConfig, RobotConfig
 from piezod.daemon.workers import ChildPool
 from piezod.emulator.board import Emulator, EmulatorConfig
@@ -74,7 +74,7 @@ class Daemon:
                 before_job = _placer(emulator, tracker)
             slots[robot.name] = RobotSlot(
                 robot, emulated=emulator is not None, before_job=before_job, tracker=tracker,
-                start_tolerance_um=robot_config.start_tolerance_um,
+                start_tolerance_um=robot_config.start_tolerance_um, closed_loop=robot_config.closed_loop.options(),
             )  # fmt: skip
         settings = self.config.daemon
         # every pool before the forkserver starts, so that it imports what each of them needs once;
@@ -138,8 +138,9 @@ class Daemon:
         except InputError as err:
             raise ConfigError(f"robot {robot.name!r}: emulator: {err}") from err
         board = BoardConfig(
-            sectors=c.sectors, queue_capacity=e.queue_capacity, watchdog_ms=e.watchdog_ms, has_position=True
-        )
+            sectors=c.sectors, queue_capacity=e.queue_capacity, watchdog_ms=e.watchdog_ms, has_position=True,
+            protocol=(PROTOCOL_VERSION[0], e.protocol_minor),
+        )  # fmt: skip
         self.emulators[robot.name] = Emulator(
             link,
             EmulatorConfig(

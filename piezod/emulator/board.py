@@ -105,8 +105,15 @@ class Emulator:
 
     @property
     def position_um(self) -> tuple[float, float]:
-        """The robot's true position now, mid-segment included."""
-        return self._position_at(asyncio.get_running_loop().time())
+        """The robot's true position now, mid-segment included.
+
+        The executor first catches up with now: a segment whose time is up has ended and the next has
+        begun, even if this process has not had the CPU to notice yet (a camera sees the robot, not the
+        emulator's loop).
+        """
+        now = asyncio.get_running_loop().time()
+        self._advance(now)
+        return self._position_at(now)
 
     def place(self, position_um: tuple[float, float]) -> None:
         """Put the robot down at ``position_um``, as a person does before a job; refused while it moves."""
@@ -273,6 +280,9 @@ class Emulator:
         node = self.config.node_id
         while received is not None:
             if received.node_id == node or received.node_id == 31:
+                # the executor runs in real time, frames or not: what it finished before this frame arrived is
+                # done when the board answers it (a STATUS must not report a segment long over as in progress)
+                self._advance(received.at)
                 self._tell(self.board.receive(received.message, received.at))
             received = self.link.receive_nowait()
 

@@ -49,6 +49,8 @@ from piezod.errors import (
     TrackerError,
     WorkTimeoutError,
 )
+from piezod.jobs import closed_loop
+from piezod.jobs.closed_loop import ClosedLoopOptions, ClosedLoopRun, choose_tracking
 from piezod.jobs.journal import Journal
 from piezod.jobs.model import CalibrationSpec, Job, JobEvent, JobRequest, Progress
 from piezod.jobs.prepare import check_request, judge_job, plan_job
@@ -109,6 +111,7 @@ class RobotSlot:
     measured_calibration: StoredCalibration | None = None  # the measured one in force, if any
     start_tolerance_um: float | None = None  # a job starting further from the measured robot is refused (None: ε/2)
     configured: Calibration = field(init=False)  # the configuration's calibration, in force without a measured one
+    closed_loop: ClosedLoopOptions = field(default_factory=ClosedLoopOptions)
 
     def __post_init__(self) -> None:
         self.configured = self.robot.calibration
@@ -138,6 +141,7 @@ class Live:
     progress: StreamProgress | None = None  # the latest report of a running stream
     planning: asyncio.Future[tuple[Plan, dict[str, Any]]] | None = None  # cancelled to kill the planner
     streaming: asyncio.Future[StreamResult] | None = None  # the robot's stream: cancelled before its first segment
+    closed_loop: ClosedLoopRun | None = None  # a closed-loop job's controller while it streams
 
 
 class JobManager:
@@ -305,6 +309,8 @@ class JobManager:
         calibration = self.calibration_for(request)
         self.check_board_limits(request, calibration)
         slot = self._slot(request.robot)
+        if request.curve is not None:  # closed loop asked of a robot that cannot: refused with the numbers
+            choose_tracking(request, calibration, slot.tracker.settings if slot.tracker else None, slot.closed_loop)
         if request.calibration is not None:
             self._check_can_calibrate(slot, request.calibration, calibration)
             return await in_daemon_thread(lambda: self.records.add(request, self.clock()))
@@ -645,12 +651,30 @@ class JobManager:
     async def pause(self, job_id: int) -> Job:
         job, slot = self._running(job_id, JobState.RUNNING, "pause")
         await slot.robot.hold()
+        run = self.live[job_id].closed_loop if job_id in self.live else None
+        if run is not None:
+            run.pause()
         return self._transition(job.id, JobState.PAUSED, "paused by the user")
 
     async def resume(self, job_id: int) -> Job:
         job, slot = self._running(job_id, JobState.PAUSED, "resume")
         await slot.robot.resume()
+        run = self.live[job_id].closed_loop if job_id in self.live else None
+        if run is not None:
+            run.resumed()
         return self._transition(job.id, JobState.RUNNING, "resumed by the user")
+
+    async def _hold_job(self, job_id: int, reason: str) -> None:
+        """A closed loop's safety hold: the board in HOLD, the job paused with the reason; the user resumes
+        or cancels it."""
+        try:
+            job, slot = self._running(job_id, JobState.RUNNING, "hold")
+            await slot.robot.hold()
+        except (BoardError, JobStateError) as err:
+            log.warning("job %d: not held (%s): %s", job_id, reason, err)
+            return
+        log.warning("job %d (%s): held: %s", job_id, job.robot, reason)
+        self._transition(job.id, JobState.PAUSED, f"held: {reason}; resume or cancel it")
 
     async def stored(self, job_id: int, what: str) -> None:
         """Wait (briefly) until the job's changes are stored; StoreError saying so if they cannot be now."""
@@ -724,6 +748,14 @@ class JobManager:
         trace = self.store.load_trace(job_id)
         rows = np.column_stack((np.full(len(trace), np.nan), trace, np.arange(len(trace), dtype=np.float64)))
         return "estimate", rows
+
+    def replans_of(self, job_id: int) -> list[dict[str, Any]]:
+        """A closed-loop job's re-plans so far (none for an open-loop job)."""
+        live = self.live.get(job_id)
+        if live is not None and live.closed_loop is not None:
+            return list(live.closed_loop.controller.events)
+        self.records.get(job_id)
+        return self.store.load_replans(job_id)  # reads the disk: call it in a thread
 
     def plan_of(self, job_id: int) -> Plan | None:
         live = self.live.get(job_id)
@@ -823,31 +855,92 @@ class JobManager:
         total = summary["segments"]
         if not await self._ready(job, live, calibration, total, f"{plan.switching_points} legs, {total} segments"):
             return
+        steering, truncate, start_um = None, robot.supports_truncate, plan.start_point
+        try:  # the configuration, or the calibration, may have changed since it was accepted
+            choice = choose_tracking(
+                job.request, calibration, slot.tracker.settings if slot.tracker else None, slot.closed_loop
+            )
+        except ParameterError as err:
+            self._transition(job.id, JobState.FAILED, f"not started: {err}")
+            return
+        mode = choice.mode
+        if mode == "open":
+            self.records.set_tracking(job.id, {"mode": "open", "why": choice.why})
+        else:
+            assert slot.tracker is not None  # choose_tracking says so
+            calibration, rule = closed_loop.job_rule(job.request, calibration, slot.tracker.settings, slot.closed_loop)
+            start_um = closed_loop.nominal_start(job.request, rule.epsilon_plan_um, plan.start_point)
         if slot.before_job is not None:
-            slot.before_job(plan.start_point)
+            slot.before_job(start_um)
         try:
             if job.request.start != "here":
-                self.check_at_start(slot, plan.start_point, job.request.epsilon_um)
+                self.check_at_start(slot, start_um, job.request.epsilon_um)
         except (NotAtStartError, TrackerError) as err:
             self._transition(job.id, JobState.FAILED, f"not started: {err}")
             return
+        if mode == "closed":
+            assert slot.tracker is not None
+            if slot.checks_start:  # a robot a person put down: the loop starts from where it is measured to be
+                start_um = self.here(robot.name)
+            try:
+                steering = await closed_loop.prepare(
+                    job.request, calibration, rule, slot.tracker.settings, slot.closed_loop, start_um,
+                    truncate=truncate,
+                )  # fmt: skip
+            except PiezodError as err:
+                self._transition(job.id, JobState.FAILED, f"not started: {err}")
+                return
+            # its own segments, of at most segment_ms: as many as the plan's duration takes (an estimate)
+            total = max(1, math.ceil(summary["duration_s"] * 1e6 / calibration.max_duration_us))
+            self.records.progress(job.id, Progress(segments_total=total), self.clock())
         recorder = _ProgressRecorder(self, job.id, total, live, slot.tracker)
-        sampler = _SampleRecorder(self, job.id, slot.tracker, robot, total) if slot.tracker is not None else None
-        self.records.append_trace(job.id, np.array([plan.start_point]))
-        specs = plan_segments(plan, calibration)
+        sampler = None
+        if slot.tracker is not None:  # a closed loop's segments are counted as they come
+            sampler = _SampleRecorder(self, job.id, slot.tracker, robot, total if steering is None else None)
+        self.records.append_trace(job.id, np.array([start_um]))
+        specs = plan_segments(plan, calibration) if steering is None else iter(())
         running = asyncio.ensure_future(
-            robot.stream(specs, calibration=calibration, start_um=plan.start_point, on_progress=recorder)
+            robot.stream(specs, calibration=calibration, start_um=start_um, on_progress=recorder, steering=steering)
         )
         live.streaming = running
-        self._transition(job.id, JobState.RUNNING, f"streaming {total} segments")
+        run = None
+        if steering is not None:
+            assert slot.tracker is not None
+            job_id = job.id
+
+            def replanned(event: dict[str, Any]) -> None:
+                self.bus.publish("replan", job=job_id, robot=robot.name, **event)
+
+            def hold(reason: str) -> None:
+                asyncio.get_running_loop().create_task(self._hold_job(job_id, reason), name=f"hold job {job_id}")
+
+            run = live.closed_loop = ClosedLoopRun(steering, robot, slot.tracker, on_replan=replanned, on_hold=hold)
+            what = closed_loop.running_reason(rule, calibration, truncate)
+        else:
+            what = f"streaming {total} segments"
+        self._transition(job.id, JobState.RUNNING, what)
         try:
             result = await running
         except (BoardError, asyncio.CancelledError) as err:
             if sampler is not None:
                 sampler.stop()
+            if run is not None:
+                run.close()
             self._not_streamed(job, err)
             return
+        finally:
+            live.closed_loop = None
+        if run is not None and result.outcome is Outcome.COMPLETED:
+            recorder.total = result.segments_done  # a closed loop's total was an estimate; what it took is known now
         recorder.final(result)
+        if run is not None:
+            run.close()
+            record = run.record(mode, rule, calibration, truncate)
+            self.records.set_tracking(job.id, record, run.controller.events[: closed_loop.MAX_STORED_REPLANS])
+            result = dataclasses.replace(
+                result,
+                reason=f"{result.reason}; closed loop: {record['replans']} re-plans, {record['legs_executed']} legs",
+            )
         if sampler is not None:
             sampler.ended(result.segments_done)
         state = JobState(result.outcome.value)
@@ -855,7 +948,8 @@ class JobManager:
         if sampler is not None and self._closing:
             sampler.stop()  # what it measured is stored; a verdict would hold the stop
         elif sampler is not None:
-            quality = await self._judge(job, sampler, plan.end_point)
+            # a closed loop re-plans to the goal: the plan it was accepted with is not where it ends
+            quality = await self._judge(job, sampler, plan.end_point if steering is None else None)
             if quality is not None and result.outcome is Outcome.COMPLETED:  # the others say why they ended
                 reason += f"; measured: {_verdict(quality)}"
         if self.records.get(job.id).state is not state:
@@ -1127,6 +1221,7 @@ class _ProgressRecorder:
         return {"measured_position_um": [latest.x_um, latest.y_um], "measured_at": latest.t}
 
     def _progress(self, progress: StreamProgress) -> Progress:
+        self.total = max(self.total, progress.segments_sent)  # a closed loop's total was an estimate
         return Progress(
             self.total, progress.segments_sent, progress.segments_done, progress.leg, progress.position_um,
             progress.board_boot_id, progress.board_done_seq,
@@ -1149,7 +1244,7 @@ class _SampleRecorder:
     #: rows kept before they are stored even without a progress report
     CHUNK_ROWS = 512
 
-    def __init__(self, manager: JobManager, job_id: int, tracker: Tracker, robot: Robot, total: int) -> None:
+    def __init__(self, manager: JobManager, job_id: int, tracker: Tracker, robot: Robot, total: int | None) -> None:
         self.manager = manager
         self.job_id = job_id
         self.robot = robot
@@ -1168,7 +1263,7 @@ class _SampleRecorder:
             return
         executed = self.robot.segments_executed  # None before the stream starts and after it ended
         if executed is not None:
-            self._segment = min(executed + 1, self.total)
+            self._segment = executed + 1 if self.total is None else min(executed + 1, self.total)
         self._rows.append((measurement.t, measurement.x_um, measurement.y_um, float(self._segment)))
         if len(self._rows) >= self.CHUNK_ROWS:
             self.flush()

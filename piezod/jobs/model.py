@@ -121,6 +121,11 @@ class JobRequest(_Body):
     amplitude_v: float | None = Field(default=None, gt=0, le=MAX_AMPLITUDE_V, description="default: the robot's")
     frequency_hz: int | None = Field(default=None, ge=1, le=MAX_FREQUENCY_HZ, description="default: the robot's")
     name: str | None = Field(default=None, max_length=200, description="a label for people")
+    tracking: Literal["open", "closed"] | None = Field(
+        default=None,
+        description="closed: the robot's measured position re-plans the rest of the path as it goes (the default "
+        "for a robot with a tracker); open: the plan is driven as planned (the only choice without one)",
+    )
 
     @model_validator(mode="after")
     def _curve_or_calibration(self) -> JobRequest:
@@ -213,6 +218,7 @@ class Job:
     progress: Progress = field(default_factory=Progress)
     plan_summary: dict[str, Any] | None = None  # status, switching points, length, duration, end point
     quality: dict[str, Any] | None = None  # the verdict on the measured path (piezod.tracking.quality), once it ran
+    tracking: dict[str, Any] | None = None  # a closed-loop job's rule and re-plans (piezod.jobs.closed_loop)
     request_json: str | None = None  # the request as stored; None where a listing left it out
 
     @cached_property

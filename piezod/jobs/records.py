@@ -121,6 +121,13 @@ class JobRecords:
         self._change(changed, f"storing the verdict on job {job_id}", lambda store: store.set_quality(job_id, quality))
         return changed
 
+    def set_tracking(self, job_id: int, tracking: dict[str, Any], replans: list[dict[str, Any]] | None = None) -> Job:
+        """How the job used its tracker; a closed loop's re-plans are written with it but not kept in memory."""
+        changed = dataclasses.replace(self.get(job_id), tracking=tracking)
+        what = f"storing the closed-loop record of job {job_id}"
+        self._change(changed, what, lambda store: store.set_tracking(job_id, tracking, replans))
+        return changed
+
     def save_plan(self, job_id: int, plan: Plan, summary: dict[str, Any]) -> None:
         job = self.get(job_id)
         self._plans[job_id] = plan

@@ -32,7 +32,7 @@ from piezod.jobs.states import FINISHED, JobState, check_transition
 from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule
 
 #: the schema this code writes, kept in ``PRAGMA user_version``; bump it with a migration (``_migrate``)
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 #: how long a read waits for a lock held elsewhere; a write waits less, since the journal tries it again anyway
 BUSY_TIMEOUT_MS = 5_000
 WRITE_BUSY_TIMEOUT_MS = 250
@@ -56,7 +56,9 @@ CREATE TABLE IF NOT EXISTS jobs (
     board_boot_id INTEGER,  -- the board's boot and sequence number of the last segment it executed,
     board_done_seq INTEGER, -- so that its own count can correct ours after a restart (schema 2)
     brief TEXT,             -- what listings show of the request, so that they never read it (schema 2)
-    quality TEXT            -- the verdict on the measured path, JSON (schema 3)
+    quality TEXT,           -- the verdict on the measured path, JSON (schema 3)
+    tracking TEXT,          -- open or closed loop, and a closed loop's rule and counts, JSON (schema 4)
+    replans TEXT            -- a closed-loop job's re-plans, JSON: read for that job alone, never by listings (schema 4)
 );
 CREATE INDEX IF NOT EXISTS jobs_robot_state ON jobs (robot, state);
 CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state);
@@ -118,11 +120,20 @@ CREATE TABLE IF NOT EXISTS robots (  -- schema 2: a robot's queue held after an 
 );
 """
 #: columns added to tables that an older schema created already
-_ADDED_COLUMNS = {"jobs": {"board_boot_id": "INTEGER", "board_done_seq": "INTEGER", "brief": "TEXT", "quality": "TEXT"}}
+_ADDED_COLUMNS = {
+    "jobs": {
+        "board_boot_id": "INTEGER",
+        "board_done_seq": "INTEGER",
+        "brief": "TEXT",
+        "quality": "TEXT",
+        "tracking": "TEXT",
+        "replans": "TEXT",
+    }
+}
 #: a job's columns but its request, for listings (a request may be megabytes)
 _LISTED = (
     "id, robot, state, reason, created_at, updated_at, segments_total, segments_sent, segments_done, legs_done, "
-    "position_x_um, position_y_um, plan_summary, board_boot_id, board_done_seq, brief, quality"
+    "position_x_um, position_y_um, plan_summary, board_boot_id, board_done_seq, brief, quality, tracking"
 )
 
 _TRACE_DTYPE = np.dtype("<f8")
@@ -575,6 +586,25 @@ class JobStore:
 
     # --- robots' calibrations --------------------------------------------------------------------------
 
+    def set_tracking(self, job_id: int, tracking: dict[str, Any], replans: list[dict[str, Any]] | None = None) -> None:
+        """How the job used its tracker (small: listings show it) and a closed loop's re-plans (read alone)."""
+        document = json.dumps(tracking, allow_nan=False)
+        events = json.dumps(replans, allow_nan=False) if replans is not None else None
+        with self._write(f"storing the closed-loop record of job {job_id}") as conn:
+            sql = "UPDATE jobs SET tracking = ?, replans = ? WHERE id = ?"
+            if conn.execute(sql, (document, events, job_id)).rowcount == 0:
+                raise JobNotFoundError(f"no job {job_id}")
+
+    def load_replans(self, job_id: int) -> list[dict[str, Any]]:
+        """A closed-loop job's re-plans, in order (none for another job)."""
+        with self._read(f"reading the re-plans of job {job_id}") as conn:
+            row = conn.execute("SELECT replans FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        if row is None:
+            raise JobNotFoundError(f"no job {job_id}")
+        return list(json.loads(row[0])) if row[0] is not None else []
+
+    # --- robots' calibrations --------------------------------------------------------------------------
+
     def add_calibration(self, robot: str, document: dict[str, Any], at: float, job_id: int | None) -> int:
         """Store a measured calibration as the robot's active one (the one before stays in its history)."""
         text = json.dumps(document, allow_nan=False)
@@ -745,4 +775,5 @@ def job_of(row: sqlite3.Row) -> Job:
         ),
         plan_summary=json.loads(row["plan_summary"]) if row["plan_summary"] is not None else None,
         quality=json.loads(row["quality"]) if row["quality"] is not None else None,
+        tracking=json.loads(row["tracking"]) if row["tracking"] is not None else None,
     )

@@ -136,6 +136,7 @@ def plan_switching_legs(
     samples: CurveSamples | None = None,
     on_progress: Callable[[float], None] | None = None,
     directions_deg: Sequence[float] | None = None,
+    rule_directions_deg: Sequence[float] | None = None,
 ) -> Plan:
     """Plan legs that follow ``curve`` within ``epsilon`` by the paper's method.
 
@@ -154,6 +155,10 @@ def plan_switching_legs(
         on_progress: called now and then with the fraction of the curve covered.
         directions_deg: γ_1 … γ_m as a calibration measured them, one per sector, positively
             spanning the plane; by default the even spread γ_j = α + (360°/m)(j - 1) of eq. (5).
+        rule_directions_deg: where the sign rules (eqs. 11-12, 16-17) take each sector to point,
+            when not where its legs go: a closed loop that learns the robot's true directions as
+            it moves keeps the rules of the calibration's, so that a sector learnt a few degrees
+            past an axis does not change sides (the rays, the legs and their exits stay true).
 
     Returns:
         The plan; its status is ``reached``, ``stuck`` or ``loop`` with the reason.
@@ -168,7 +173,8 @@ def plan_switching_legs(
     if samples is None:
         samples = sample_curve(curve, epsilon / SAMPLES_PER_EPSILON)
     settings = PlanSettings("switching-leg", epsilon, alpha_deg, sectors, step, start_label, directions)
-    planner = _Planner(samples, settings)
+    rules = None if rule_directions_deg is None else check_directions_deg(rule_directions_deg, sectors)
+    planner = _Planner(samples, settings, rules)
     if max_legs is None:
         max_legs = int(min(1000.0 * samples.length / epsilon + 1000.0, 50_000_000))
     return planner.run(start, max_legs, on_progress)
@@ -217,7 +223,9 @@ def _check_parameters(
 class _Planner:
     """The per-plan geometry (offset curves sampled once) and the leg loop."""
 
-    def __init__(self, samples: CurveSamples, settings: PlanSettings) -> None:
+    def __init__(
+        self, samples: CurveSamples, settings: PlanSettings, rule_directions_deg: Sequence[float] | None = None
+    ) -> None:
         self.samples = samples
         self.curve = samples.curve
         self.settings = settings
@@ -257,7 +265,7 @@ class _Planner:
         self.unit_list = [(float(ux), float(uy)) for ux, uy in self.units]
         # The sign rules see a direction near an axis as on it (AXIS_TOLERANCE_DEG), the
         # actuator's signs and its legs' alike, so that the two still agree.
-        rule_angles_deg = [_rule_angle_deg(g) for g in gammas]
+        rule_angles_deg = [_rule_angle_deg(g) for g in (rule_directions_deg or gammas)]
         self.actuator_signs = [_paper_signs(g) for g in rule_angles_deg]
         # eqs. (16)-(17) for a leg along γ_j; equal to eqs. (11)-(12), so condition 1 only
         # rejects what a line (eq. 13) would offer behind the robot, which a ray never does.

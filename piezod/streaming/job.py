@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import asyncio
 import enum
+import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from firmware_protocol import HostSession, Start, Stop, seq_diff
+from piezod.control.closed_loop import ClosedLoop, Wait
 from piezod.segments import Calibration, SegmentSpec, dead_reckon
 
 
@@ -84,6 +86,7 @@ class JobStream:
     next_progress: float = 0.0
     boot_id: int | None = None  # the board's boot when the job started: its sequence numbers are that boot's
     done_seq: int | None = None  # the last of this job's segments the board executed
+    steering: ClosedLoop | None = None  # closed loop: the segments come from it, and it may replace queued ones
 
     @property
     def all_executed(self) -> bool:
@@ -94,12 +97,17 @@ class JobStream:
         if self.finishing is not None or not session.ready:
             return
         window = session.window()
+        steering = self.steering
         while window > 0 and not self.exhausted:
-            spec = next(self.specs, None)
+            spec = next(self.specs, None) if steering is None else steering.next_spec(time.time())
             if spec is None:
                 self.exhausted = True
                 break
+            if isinstance(spec, Wait):
+                break  # a closed loop with nothing to send now: the job goes on
             seq = session.send_segment(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, now)
+            if steering is not None:
+                steering.sent(seq, spec, time.time())
             self.pending.append((seq, spec))
             if self.first_seq is None:
                 self.first_seq = seq
@@ -111,6 +119,8 @@ class JobStream:
         if not self.started and self.sent and enough:
             session.command(Start, now)
             self.started = True
+            if steering is not None:
+                steering.started(time.time())
 
     def finish(self, session: HostSession, outcome: Outcome, reason: str, now: float) -> None:
         """End the job by STOP (back to IDLE, queue empty); the robot reports it once STOP is confirmed."""
@@ -121,14 +131,33 @@ class JobStream:
     def executed_up_to(self, done_seq: int) -> None:
         """The board has executed every segment up to ``done_seq``: move the estimate on."""
         position = self.position_um
+        # a closed loop's estimate is the latest measurement moved on by what ran since: dead reckoning from
+        # the start would add up every error the loop has been correcting
+        estimate = self.steering.last_estimate_um if self.steering is not None else None
         while self.pending and seq_diff(self.pending[0][0], done_seq) <= 0:
             self.done_seq, spec = self.pending.popleft()
-            position = dead_reckon(position, spec, self.calibration)
-            if self.on_progress is not None:
-                self.trace.append(position)
+            if estimate is None:
+                position = dead_reckon(position, spec, self.calibration)
+                if self.on_progress is not None:
+                    self.trace.append(position)
             self.executed += 1
             self.leg = spec.leg
+        if estimate is not None:
+            position = estimate
+            if self.on_progress is not None:
+                self.trace.append(position)
         self.position_um = position
+
+    def board_status(self, done_seq: int, busy: bool) -> None:
+        """Every STATUS of the board (its periodic ones too): a closed loop times the board's schedule by them."""
+        if self.steering is not None:
+            self.steering.executed(done_seq, time.time(), busy=busy)
+
+    def truncated(self, kept_seq: int) -> None:
+        """The board discarded the segments after ``kept_seq`` (a re-plan): they will never be executed."""
+        self.pending = deque(entry for entry in self.pending if seq_diff(entry[0], kept_seq) <= 0)
+        if self.steering is not None:
+            self.steering.truncated(kept_seq, time.time())
 
     def acked(self, session: HostSession) -> int:
         acked = session.acked_seq

@@ -31,6 +31,7 @@ from firmware_protocol import (
     Start,
     Status,
     Stop,
+    Truncate,
 )
 from firmware_protocol.session import (
     AbortCause,
@@ -48,8 +49,10 @@ from firmware_protocol.session import (
     Rejected,
     StatusReceived,
     StreamAborted,
+    Truncated,
     VersionMismatch,
 )
+from piezod.control.closed_loop import ClosedLoop
 from piezod.errors import BoardIncompatibleError, BoardLimitError, BoardUnavailableError
 from piezod.segments import Calibration, SegmentSpec
 from piezod.streaming.job import JobStream, Outcome, ProgressCallback, StreamResult
@@ -212,6 +215,7 @@ class Robot:
         calibration: Calibration | None = None,
         start_um: tuple[float, float] | None = None,
         on_progress: ProgressCallback | None = None,
+        steering: ClosedLoop | None = None,
     ) -> StreamResult:
         """Stream a job's segments until the board has executed them all, or the job ends otherwise.
 
@@ -229,11 +233,29 @@ class Robot:
             self.position_um = start_um
         job = JobStream(
             iter(specs), calibration, on_progress, loop.create_future(), self.position_um, next_progress=loop.time(),
-            boot_id=self.session.boot_id,
+            boot_id=self.session.boot_id, steering=steering,
         )  # fmt: skip
         self._job = job
         self._wakeup.set()
         return await job.done
+
+    @property
+    def supports_truncate(self) -> bool:
+        """Whether the board can discard queued segments (protocol 1.1): else a closed loop keeps its queue short."""
+        return self.session.supports_truncate
+
+    def replace(self, from_seq: int | None) -> None:
+        """A closed loop re-planned: discard the board's segments from ``from_seq`` on (if any were sent) and
+        send the new ones as soon as the board has said which it kept."""
+        if self._job is None:
+            return
+        if from_seq is not None:
+            self.session.truncate(from_seq, asyncio.get_running_loop().time())
+        self._wakeup.set()
+
+    def nudge(self) -> None:
+        """The job's source has something new (a closed loop decided): look at it now."""
+        self._wakeup.set()
 
     def estop(self, reason: str = "ESTOP") -> None:
         """Emergency stop, now: the frame leaves ahead of anything queued; the job ends ``estopped``."""
@@ -364,6 +386,9 @@ class Robot:
                 self._connected.set()  # wake waiters: they raise the error
             elif isinstance(event, Executed):
                 self._on_executed(event.done_seq)
+            elif isinstance(event, Truncated):
+                if self._job is not None:
+                    self._job.truncated(event.kept_seq)
             elif isinstance(event, PositionReceived):
                 self.board_position_um = (event.position.x_um, event.position.y_um)
                 if self.on_position is not None:
@@ -438,6 +463,8 @@ class Robot:
 
     def _on_status(self, status: Status) -> None:
         job = self._job
+        if job is not None:
+            job.board_status(status.done_seq, status.state is BoardState.RUNNING and status.queue_depth > 0)
         if job is None or job.stop_refused is None or status.state in (BoardState.ESTOP, BoardState.FAULT):
             return  # an ESTOP or FAULT is an abort with its own cause, which ends the job
         self._end(Outcome.FAILED, f"the board refused STOP ({job.stop_refused}) in state {status.state.name}")
@@ -451,7 +478,7 @@ class Robot:
 
     def _on_command_failed(self, command: type[Message], reason: str) -> None:
         job = self._job
-        if job is None or command not in (Start, Stop):
+        if job is None or command not in (Start, Stop, Truncate):
             return
         if job.finishing is Outcome.COMPLETED:  # every segment was executed: the STOP was a formality
             self._end(Outcome.COMPLETED, f"{job.finish_reason} (the closing STOP failed: {reason})")

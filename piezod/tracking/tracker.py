@@ -34,6 +34,7 @@ class TrackerSettings:
     noise_um: float = 0.05  # the tracker's own 1-σ noise
     latency_s: float = 0.010  # exposure to arrival
     timeout_s: float = 0.5  # silent this long: stale
+    rate_hz: float = 100.0  # measurements per second (the closed loop's margin depends on it)
     robot_id: str | None = None  # the "id" of this robot's lines on a shared stream
 
 

@@ -528,6 +528,9 @@ def test_job_bodies_from_the_plan_flags(tmp_path: Path) -> None:
         "frequency_hz": 24000,
         "name": "arc",
     }
+    assert body("--expr", "x", "--x-start", "0", "--x-end", "1", "--tracking", "open")["tracking"] == "open"
+    with pytest.raises(SystemExit):
+        body("--expr", "x", "--x-start", "0", "--x-end", "1", "--tracking", "half")
     points = tmp_path / "w.csv"
     points.write_text("x,y\n0,0\n# a comment\n5,1\n\n10,0\n")
     assert body("--points", str(points))["curve"] == {"kind": "polyline", "points": [[0, 0], [5, 1], [10, 0]]}
@@ -717,3 +720,22 @@ def test_the_clients_types_have_the_apis_fields(name: str) -> None:
     from piezod.api import schemas
 
     assert set(typing.get_type_hints(getattr(client, name))) == set(getattr(schemas, name).model_fields)
+
+
+def test_how_a_job_used_its_tracker_is_one_line() -> None:
+    closed = {
+        "mode": "closed", "amplitude_v": 24.0, "speed_um_s": 120.0,
+        "rule": {"margin_um": 2.95, "slowed_from_um_s": 200.0}, "board_queue": "truncate", "replans": 12,
+        "replans_by_reason": {"deviation": 9, "switching point": 3}, "legs_executed": 40,
+        "correction_latency_p50_s": 0.0051,
+    }  # fmt: skip
+    line = client_display.tracking_line({"tracking": closed})  # type: ignore[typeddict-item]
+    assert line == (
+        "tracking: closed loop at 120 µm/s (slowed from 200), 24 V, legs planned in ε − 2.95 µm; 12 re-plans "
+        "(9 deviation, 3 switching point), 40 legs executed, correction 5.1 ms (median)"
+    )
+    short = client_display.tracking_line({"tracking": {**closed, "board_queue": "short (no TRUNCATE)"}})  # type: ignore[typeddict-item]
+    assert short.endswith("; board queue short (no TRUNCATE)")
+    opened = client_display.tracking_line({"tracking": {"mode": "open", "why": "the robot has no tracker"}})  # type: ignore[typeddict-item]
+    assert opened == "tracking: open loop, the plan as planned (the robot has no tracker)"
+    assert client_display.tracking_line({"tracking": None}) == ""  # type: ignore[typeddict-item]

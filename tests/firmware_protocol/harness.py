@@ -17,6 +17,7 @@ from firmware_protocol import (
     HostConfig,
     HostSession,
     Message,
+    Segment,
     SerialDecoder,
     Start,
     decode_can,
@@ -98,6 +99,7 @@ class Transfer:
     now: float = 0.0
     step_s: float = 0.0002
     executed: list[int] = field(default_factory=list)  # the board's execution log: seqs in order
+    executed_segments: list[Segment] = field(default_factory=list)  # the same, whole segments
     host_events: list[Event] = field(default_factory=list)
     board_events: list[Event] = field(default_factory=list)
     host_alive: bool = True
@@ -144,6 +146,7 @@ class Transfer:
         if self._progress * 1e6 >= segment.duration_us:
             self._progress = 0.0
             self.executed.append(segment.seq)
+            self.executed_segments.append(segment)
             self.board.segment_finished(segment.seq, self.now)
 
     def run_until(self, condition, timeout_s: float = 30.0) -> bool:  # type: ignore[no-untyped-def]

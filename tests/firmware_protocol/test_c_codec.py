@@ -310,7 +310,7 @@ def _payload(name: str, **raws: int) -> tuple[int, bytes]:
 
 
 INVALID_CAN: list[tuple[str, int, bytes, int]] = [
-    ("unknown type 0x11", 0x11 << 5, b"\x00", ERR_UNKNOWN_TYPE),
+    ("unknown type 0x12", 0x12 << 5, b"\x00", ERR_UNKNOWN_TYPE),
     ("unknown type 0x3F, broadcast", 0x3F << 5 | 31, bytes(8), ERR_UNKNOWN_TYPE),
     ("unknown type with a wrong length too", 0x20 << 5, b"", ERR_UNKNOWN_TYPE),
     ("identifier beyond 11 bits", 0x800, b"\x00", ERR_BAD_ID),
@@ -321,6 +321,8 @@ INVALID_CAN: list[tuple[str, int, bytes, int]] = [
     ("SEGMENT with 9 bytes", 6 << 5, bytes(9), ERR_BAD_LENGTH),
     ("FAULT padded to 8 bytes", 1 << 5, b"\x01" + bytes(7), ERR_BAD_LENGTH),
     ("ACK with 4 bytes", 5 << 5, bytes(4), ERR_BAD_LENGTH),
+    ("TRUNCATE with 2 bytes", 0x11 << 5, bytes(2), ERR_BAD_LENGTH),
+    ("TRUNCATE with 4 bytes, broadcast", 0x11 << 5 | 31, bytes(4), ERR_BAD_LENGTH),
     ("GET_INFO with 8 bytes", 14 << 5, bytes(8), ERR_BAD_LENGTH),
     ("ACK from the broadcast node", 5 << 5 | 31, bytes(5), ERR_BAD_NODE),
     ("STATUS from the broadcast node, wrong length too", 11 << 5 | 31, bytes(3), ERR_BAD_NODE),
@@ -412,6 +414,8 @@ def test_invalid_messages_are_not_encoded(fp_check: Path) -> None:
         ("LIMITS", 1, {"queue_capacity": 0}, ERR_BAD_FIELD),
         ("ESTOP", 1, {"counter": 256}, ERR_BAD_FIELD),
         ("ESTOP", 1, {"counter": -1}, ERR_BAD_FIELD),
+        ("TRUNCATE", 1, {"from_seq": 8192}, ERR_BAD_FIELD),
+        ("TRUNCATE", 1, {"command": 256}, ERR_BAD_FIELD),
         ("ACK", 31, {}, ERR_BAD_NODE),
         ("STATUS", 31, {}, ERR_BAD_NODE),
         ("ESTOP", 32, {}, ERR_BAD_NODE),
@@ -478,7 +482,9 @@ def noisy_stream(rng: random.Random, pieces: int) -> bytes:
             cls = rng.choice(MESSAGE_CLASSES)
             size = cls.size() + rng.choice((-1, 1, 0, 0))
             node = rng.choice((31, 40, 255, rng.randrange(31)))
-            out += serial_frame(rng.choice((cls.TYPE, rng.randrange(17, 256))), node, rng.randbytes(max(size, 0)))
+            out += serial_frame(
+                rng.choice((cls.TYPE, rng.randrange(len(BY_TYPE), 256))), node, rng.randbytes(max(size, 0))
+            )
     return bytes(out)
 
 

@@ -17,9 +17,13 @@ from firmware_protocol.capacity import (
     can_capacity,
     can_frame_bits,
     can_frame_bits_worst,
+    can_replacement,
     format_capacity_table,
+    format_replacement_table,
+    replacement_table,
     serial_capacity,
     serial_frame_bytes,
+    serial_replacement,
 )
 
 HERE = Path(fp.__file__).parent
@@ -60,10 +64,28 @@ def test_the_protocol_carries_7000_segments_per_second_at_1_mbit() -> None:
     assert serial_frame_bytes(8, worst=True) == 26 and serial_frame_bytes(8, worst=False) == 14
 
 
+def test_a_replacement_takes_a_third_of_a_millisecond_on_the_wire_at_1_mbit() -> None:
+    # TRUNCATE (DLC 3), then the STATUS (DLC 8) and ACK (DLC 5) that answer it, worst-case stuffing
+    cost = can_replacement(1_000_000)
+    assert (cost.request_bits, cost.reply_bits) == (85, 135 + 105)
+    assert cost.round_trip_us == pytest.approx(325.0)
+    assert can_replacement(125_000).round_trip_us == pytest.approx(2600.0)
+    # serial, every byte stuffed: 7-byte frame -> 16 on the wire, STATUS 26, ACK 20
+    serial = serial_replacement(921_600)
+    assert (serial.request_bits, serial.reply_bits) == (160, 460)
+    assert serial.round_trip_us == pytest.approx(620 / 921_600 * 1e6)
+    assert len(replacement_table()) == 6
+
+
 def test_protocol_md_holds_the_generated_tables() -> None:
     text = (HERE / "PROTOCOL.md").read_text(encoding="utf-8")
     assert artefacts.spec_with_generated_sections(text) == text, "run python -m firmware_protocol.artefacts"
     assert format_capacity_table() in text
+    assert format_replacement_table() in text
+    assert text.startswith(
+        f"# piezod host ↔ driver board protocol, version {fp.PROTOCOL_VERSION[0]}.{fp.PROTOCOL_VERSION[1]}"
+    )
+    assert "| 0x11 | TRUNCATE | host→board | 0x220 + n | 3 | 1.1 |" in text  # the since column
 
 
 def test_committed_artefacts_are_what_the_code_generates() -> None:
@@ -103,4 +125,4 @@ def test_importable_without_piezod() -> None:
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "(1, 0)"
+    assert result.stdout.strip() == "(1, 1)"

@@ -155,6 +155,17 @@ def test_enum_and_flag_fields() -> None:
         fp.Nack(ref=1, command=0, reason=0, boot_lo=0)
 
 
+def test_since_records_the_version_that_added_each_message() -> None:
+    assert fp.PROTOCOL_VERSION == (1, 1)
+    assert {cls.TYPE.name for cls in MESSAGE_CLASSES if cls.SINCE == (1, 1)} == {"TRUNCATE"}
+    assert all((1, 0) <= cls.SINCE <= fp.PROTOCOL_VERSION for cls in MESSAGE_CLASSES)
+    truncate = fp.Truncate(command=7, from_seq=8191)
+    assert truncate.size() == 3 and fp.Truncate in fp.messages.STATE_COMMANDS
+    assert encode_can(truncate, 2) == (0x222, bytes.fromhex("07ff1f"))
+    with pytest.raises(FieldError, match="Truncate.from_seq must be from 0 to 8191"):
+        fp.Truncate(command=0, from_seq=8192)
+
+
 def test_equal_messages_are_equal() -> None:
     assert Segment(1, 2, 40, 25_000, 10) == Segment(1, 2, 40.0, 25_000, 10)
     assert hash(Segment(1, 2, 40, 25_000, 10)) == hash(Segment(1, 2, 40.0, 25_000, 10))

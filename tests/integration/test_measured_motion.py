@@ -131,7 +131,16 @@ def emulated(
         board.stop()
 
 
-def write_config(path: Path, pty: str, tracker_port: int, speed_um_s: float) -> Path:
+def write_config(
+    path: Path,
+    pty: str,
+    tracker_port: int,
+    speed_um_s: float,
+    *,
+    noise_um: float = NOISE_UM,
+    start_tolerance_um: float | None = START_TOLERANCE_UM,
+) -> Path:
+    tolerance = f"start_tolerance_um = {start_tolerance_um}" if start_tolerance_um is not None else ""
     path.write_text(
         f"""
 [[robot]]
@@ -140,13 +149,13 @@ link = "slcan:{pty}"
 node_id = {NODE}
 bitrate = 1000000
 interface_options = {{ sleep_after_open = 0 }}
-start_tolerance_um = {START_TOLERANCE_UM}
+{tolerance}
 [robot.calibration]
 alpha_deg = {ALPHA_DEG}
 speed_um_s = {speed_um_s}
 [robot.tracker]
 source = "tcp:127.0.0.1:{tracker_port}"
-noise_um = {NOISE_UM}
+noise_um = {noise_um}
 latency_ms = 10
 timeout_ms = {TIMEOUT_MS}
 """,

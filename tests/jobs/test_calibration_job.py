@@ -70,7 +70,8 @@ async def test_a_calibration_finds_the_true_directions_and_speeds_and_puts_them_
         source, samples = d.manager.samples_of(job.id)
         assert source == "tracker" and len(samples) > 200
         # later jobs are planned with the measured directions, and stay in the tube
-        path = await finished(d, (await d.manager.submit(JobRequest(robot="a", curve=SINE, epsilon_um=10.0))).id)
+        request = JobRequest(robot="a", curve=SINE, epsilon_um=10.0, tracking="open")  # the plan as planned
+        path = await finished(d, (await d.manager.submit(request)).id)
         plan = d.manager.plan_of(path.id)
         assert plan is not None and plan.settings.directions_deg == calibration.directions_deg
         assert path.quality is not None and path.quality["plan_end_error_um"] < 2.0, path.quality

@@ -412,7 +412,7 @@ def test_a_database_of_schema_1_is_brought_up_to_date_and_keeps_its_jobs(path: P
         assert store.get(job.id).progress.board_done_seq == 8190
         assert store.reserve("event ids", 100) == 1
     raw = sqlite3.connect(path)
-    assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 3
+    assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION == 4
     raw.close()
 
 
@@ -444,6 +444,34 @@ def test_a_database_of_schema_2_gains_samples_verdicts_and_origins(path: Path) -
             store.append_samples(1, "tracker", np.zeros((2, 3)))
         with pytest.raises(JobNotFoundError):
             store.set_quality(42, {})
+
+
+def test_a_database_of_schema_3_gains_the_closed_loop_record(path: Path) -> None:
+    path.parent.mkdir(parents=True)
+    raw = sqlite3.connect(path)
+    raw.executescript((Path(__file__).parent / "fixtures" / "schema-3.sql").read_text(encoding="utf-8"))
+    raw.execute(
+        "INSERT INTO jobs (robot, state, reason, request, brief, created_at, updated_at, quality)"
+        " VALUES ('robot1', 'completed', 'done', ?, ?, 1.0, 2.0, '{\"in_tube\": true}')",
+        (request(name="old").model_dump_json(), request(name="old").brief().to_json()),
+    )
+    raw.execute("PRAGMA user_version = 3")
+    raw.commit()
+    raw.close()
+    with JobStore(path) as store:
+        old = store.get(1)
+        assert old.tracking is None and old.quality == {"in_tube": True}
+        assert store.load_replans(1) == []
+        store.set_tracking(1, {"mode": "closed", "replans": 1}, [{"reason": "deviation"}])
+    with JobStore(path) as store:
+        assert store.get(1).tracking == {"mode": "closed", "replans": 1}
+        assert store.load_replans(1) == [{"reason": "deviation"}]
+        assert store.list_jobs()[0].tracking == {"mode": "closed", "replans": 1}  # listings: not the re-plans
+        with pytest.raises(JobNotFoundError):
+            store.set_tracking(42, {})
+    raw = sqlite3.connect(path)
+    assert raw.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
+    raw.close()
 
 
 def test_reserved_numbers_are_never_given_out_twice_even_across_a_reopening(path: Path) -> None:

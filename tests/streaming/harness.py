@@ -11,6 +11,7 @@ from typing import Any
 
 from firmware_protocol import BoardConfig
 from piezod.emulator.board import Emulator, EmulatorConfig, Execution
+from piezod.emulator.motion import MotionConfig
 from piezod.emulator.trial import motion_for
 from piezod.links.base import Link
 from piezod.links.loopback import LoopbackLink
@@ -67,6 +68,7 @@ async def rig(
     calibration: Calibration = CALIBRATION,
     start_um: tuple[float, float] = (0.0, 0.0),
     config: StreamConfig | None = None,
+    motion: MotionConfig | None = None,
 ) -> AsyncIterator[Rig]:
     host_link, board_link = links or LoopbackLink.pair("rig", host=host_options, board=board_options)
     emulator = Emulator(
@@ -74,7 +76,7 @@ async def rig(
         EmulatorConfig(
             node_id=node_id,
             board=board or BoardConfig(sectors=calibration.sectors, has_position=True),
-            motion=motion_for(calibration),
+            motion=motion or motion_for(calibration),
             execution_speed=execution_speed,
             start_um=start_um,
         ),

@@ -11,12 +11,13 @@ import asyncio
 import time
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Path, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
 from piezod.api.documents import csv_samples, json_with_array, sample_rows
 from piezod.api.routes import Context, client_of
-from piezod.api.schemas import JobListOut, JobOut, PlanOut, TraceOut
+from piezod.api.schemas import JobListOut, JobOut, PlanOut, ReplansOut, TraceOut
 from piezod.api.views import job_document, job_summary, plan_document, plan_out
 from piezod.errors import InputError, JobNotFoundError
 from piezod.jobs.model import JobRequest
@@ -128,6 +129,17 @@ def router(context: Context) -> APIRouter:
                      "X-Piezod-Trace-Source": source},
         )  # fmt: skip
 
+    @routes.get("/v1/jobs/{job_id}/replans", response_model=ReplansOut)
+    async def replans(
+        job_id: JobId,
+        limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
+        offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+    ) -> Any:
+        """A closed-loop job's re-plans, in order: when, from where, why, how many legs were replaced
+        (as they happen while it runs; every one of them on GET /v1/events as ``replan``)."""
+        events = await asyncio.to_thread(manager.replans_of, job_id)
+        return {"job": job_id, "replans": events[offset : offset + limit], "total": len(events)}
+
     @routes.get(
         "/v1/jobs/{job_id}/plot.png",
         response_class=Response,
@@ -140,8 +152,13 @@ def router(context: Context) -> APIRouter:
         if plan is None:
             raise HTTPException(409, f"job {job_id} is {job.state} and has no plan yet")
         source, samples = await asyncio.to_thread(manager.samples_of, job_id)
+        replans = None
+        if (job.tracking or {}).get("mode") == "closed":
+            replans = _replan_points(await asyncio.to_thread(manager.replans_of, job_id))
         if source == "estimate":  # samples_of read the estimate already: nothing was measured
             trace, measured = samples[:, 1:3], None
+        elif replans is not None:  # closed loop: its estimates are the measurements moved on, drawn as those
+            trace, measured = np.empty((0, 2)), samples[:, 1:3] if len(samples) else None
         else:
             trace = await asyncio.to_thread(manager.trace_of, job_id)
             measured = samples[:, 1:3] if len(samples) else None
@@ -160,6 +177,7 @@ def router(context: Context) -> APIRouter:
             measured=measured,
             measured_label=f"measured ({source}, {len(samples)} samples)",
             noise_um=(job.quality or {}).get("noise_um"),
+            replans=replans,
         )
         return Response(png, media_type="image/png")
 
@@ -186,6 +204,11 @@ def router(context: Context) -> APIRouter:
         return Response(job_document(manager.view(job_id)), media_type=JSON)
 
     return routes
+
+
+def _replan_points(events: list[dict[str, Any]]) -> np.ndarray:
+    """Where each re-plan started, (n, 2) µm."""
+    return np.array([e["from_um"] for e in events], dtype=np.float64).reshape(-1, 2)
 
 
 async def _settled(context: Context, job_id: int, timeout_s: float = 3.0) -> JobView:
