@@ -58,6 +58,15 @@ class ParameterError(InputError):
     """A planning parameter outside its allowed range."""
 
 
+class ClosedLoopError(ParameterError):
+    """Closed-loop tracking cannot hold the job's ε with this tracker and robot: ``why`` says so with the
+    numbers, and the message adds what would help."""
+
+    def __init__(self, why: str, advice: str, *, field: str | None = None) -> None:
+        super().__init__(f"{why}; {advice}", field=field)
+        self.why = why
+
+
 class ConfigError(InputError):
     """The daemon's configuration cannot be used; the message names the file and the setting."""
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from piezod.errors import ParameterError
+from piezod.errors import ClosedLoopError
 
 #: the share of ε the margin may take: what is left is the planning tube
 MAX_MARGIN_FRACTION = 0.5
@@ -113,7 +113,7 @@ def choose_amplitude(
     amplitude above ``threshold_v`` (below it the robot does not move).
 
     Raises:
-        ParameterError: no amplitude works, with the numbers that say why.
+        ClosedLoopError: no amplitude works, with the numbers that say why.
     """
     common = {"epsilon_um": epsilon_um, "noise_um": noise_um, "latency_s": latency_s, "rate_hz": rate_hz,
               "lead_s": lead_s, "robot_error_deg": robot_error_deg}  # fmt: skip
@@ -122,10 +122,10 @@ def choose_amplitude(
         return amplitude_v, correction_rule(speed_um_s=speed_at_v, **common)
     if v_max <= 0:
         threshold = max(THRESHOLD_SIGMAS * noise_um, THRESHOLD_EPSILON_FRACTION * epsilon_um)
-        raise ParameterError(
+        raise ClosedLoopError(
             f"closed loop cannot hold ε = {epsilon_um:g} µm with this tracker: its noise (σ = {noise_um:g} µm) "
-            f"alone needs a margin of {threshold + NOISE_SIGMAS * noise_um:.3g} µm, more than half of ε; use a "
-            "larger ε, a better tracker, or tracking 'open'",
+            f"alone needs a margin of {threshold + NOISE_SIGMAS * noise_um:.3g} µm, more than half of ε",
+            "use a larger ε, a better tracker, or tracking 'open'",
             field="epsilon_um",
         )
     # 0.1 V steps, rounded down: never faster than v_max
@@ -133,12 +133,12 @@ def choose_amplitude(
     if amplitude < max(threshold_v, 0.1):
         slowest = speed_at_v * max(threshold_v, 0.1) / amplitude_v
         delay_s = latency_s + 1.0 / rate_hz + lead_s
-        raise ParameterError(
+        raise ClosedLoopError(
             f"closed loop cannot hold ε = {epsilon_um:g} µm with this tracker ({1000 * latency_s:g} ms latency, "
             f"{rate_hz:g} Hz): the robot may go at most {v_max:.3g} µm/s (it travels {v_max * delay_s:.3g} µm "
             f"between a measurement and its correction), but at the lowest amplitude that moves it "
-            f"({max(threshold_v, 0.1):g} V) it goes {slowest:.3g} µm/s; use a larger ε, a faster tracker, "
-            "or tracking 'open'",
+            f"({max(threshold_v, 0.1):g} V) it goes {slowest:.3g} µm/s",
+            "use a larger ε, a faster tracker, or tracking 'open'",
             field="epsilon_um",
         )
     speed = speed_at_v * amplitude / amplitude_v

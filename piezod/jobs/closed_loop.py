@@ -20,7 +20,7 @@ from firmware_protocol import LocalProtocolError
 from piezod.control.closed_loop import ClosedLoop, ClosedLoopSettings, HoldJob, Replace
 from piezod.control.replan import Replanner
 from piezod.control.rule import CorrectionRule, choose_amplitude
-from piezod.errors import ParameterError
+from piezod.errors import ClosedLoopError, ParameterError
 from piezod.jobs.model import JobRequest
 from piezod.jobs.prepare import start_point
 from piezod.segments import Calibration
@@ -74,10 +74,10 @@ def choose_tracking(
         return TrackingChoice("open", "the robot has no tracker")
     try:
         job_rule(request, calibration, tracker, options)
-    except ParameterError as err:
+    except ClosedLoopError as err:
         if request.tracking == "closed":
             raise
-        return TrackingChoice("open", str(err).split("; use ")[0])
+        return TrackingChoice("open", err.why)
     return TrackingChoice("closed", "as asked" if request.tracking == "closed" else "the robot has a tracker")
 
 
