@@ -27,13 +27,13 @@ executes meanwhile (``lead_s``), the rest is replaced.
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from firmware_protocol import seq_add, seq_diff
 from piezod.control.replan import PlannedLeg, Replanner
 from piezod.errors import PiezodError
 from piezod.segments import Calibration, SegmentSpec, split_duration_us
@@ -170,7 +170,6 @@ class SectorVelocities:
 class ClosedLoopStats:
     replans: int = 0
     truncations: int = 0
-    legs_planned: int = 0
     goal_approaches: int = 0
     by_reason: dict[str, int] = field(default_factory=dict)
 
@@ -314,7 +313,7 @@ class ClosedLoop:
         if pending is None:
             return
         self.stats.truncations += 1
-        expected_kept = (pending.from_seq - 1) % (1 << 13)
+        expected_kept = seq_add(pending.from_seq, -1)
         if kept_seq != expected_kept and self.last_estimate_um is not None:
             # The board had begun more than the re-plan assumed: plan again from the end of what it kept, once
             # the STATUS that follows this ACK has said where the board's schedule stands (it arrives just
@@ -370,7 +369,8 @@ class ClosedLoop:
         if stalled is not None:
             return stalled
         self._learn(t_exposure, x_um, y_um)
-        here = self._estimate(t_exposure, (x_um, y_um), now)
+        # where the robot is now: the measurement moved on by what the board executed since its exposure
+        here = self._predict((x_um, y_um), t_exposure, now, now, sent_only=True)
         self.last_estimate_um, self._estimated_at = here, now
         if self._pending is not None or self._holding or self._paused_at is not None or self._kept_more is not None:
             return None
@@ -383,7 +383,6 @@ class ClosedLoop:
         if current is None:
             return self._check_goal(here, now)
         leg_end = self._leg_end(current)
-        self._model_unsent(now)
         predicted = self._predict(here, now, leg_end.t_end, now)
         off = math.dist(predicted, leg_end.leg.end_um)
         if off > s.threshold_um:
@@ -451,7 +450,6 @@ class ClosedLoop:
             legs += self.replanner.approach(end, self.settings.epsilon_um - self.settings.threshold_um, self._foot_q)
         self._legs = deque(legs)
         self._upcoming.clear()
-        self.stats.legs_planned += len(legs)
         return legs
 
     def _replan(
@@ -569,10 +567,6 @@ class ClosedLoop:
             entry.t_start, entry.t_end = t, t + entry.duration_s
             t = entry.t_end + self._dead_s
 
-    def _estimate(self, t_exposure: float, measured: tuple[float, float], now: float) -> tuple[float, float]:
-        """Where the robot is now: the measurement moved on by what the board executed since its exposure."""
-        return self._predict(measured, t_exposure, now, now, sent_only=True)
-
     def _predict(
         self, at_um: tuple[float, float], t0: float, t1: float, now: float, *, sent_only: bool = False
     ) -> tuple[float, float]:
@@ -596,7 +590,6 @@ class ClosedLoop:
 
     def _at_cut(self, here: tuple[float, float], now: float) -> tuple[tuple[float, float], int | None]:
         """Where a re-plan starts: the first segment that begins at least ``lead_s`` from now (sent or not)."""
-        self._model_unsent(now)
         for entry in self._timeline if self.truncate else ():  # an older board's queue is never cut
             if not entry.executed and entry.t_start >= now + self.settings.lead_s:
                 return self._predict(here, now, entry.t_start, now), entry.seq
@@ -639,9 +632,5 @@ class ClosedLoop:
 
 
 def _seq_after(a: int, b: int) -> bool:
-    """Whether sequence number ``a`` comes after ``b`` (serial arithmetic, 13 bits)."""
-    return 0 < (a - b) % (1 << 13) < (1 << 12)
-
-
-def with_segment_limit(calibration: Calibration, segment_us: int) -> Calibration:
-    return dataclasses.replace(calibration, max_duration_us=min(calibration.max_duration_us, segment_us))
+    """Whether sequence number ``a`` comes after ``b`` (the protocol's serial arithmetic)."""
+    return seq_diff(a, b) > 0

@@ -35,7 +35,6 @@ from numpy.typing import NDArray
 from piezod.errors import PiezodError, PlanningError
 from piezod.planning.curves import Curve, Derivatives, sample_curve
 from piezod.planning.plan import PlanStatus
-from piezod.planning.sectors import sector_angles_deg
 from piezod.planning.switching_leg import SAMPLES_PER_EPSILON, plan_switching_legs
 
 FloatArray = NDArray[np.float64]
@@ -369,8 +368,3 @@ def _decompose(u: tuple[float, float], v: tuple[float, float], w: tuple[float, f
     if abs(det) < 1e-12:
         return math.nan, math.nan
     return (w[0] * v[1] - w[1] * v[0]) / det, (u[0] * w[1] - u[1] * w[0]) / det
-
-
-def sector_directions_deg(alpha_deg: float, sectors: int, directions_deg: Sequence[float] | None) -> tuple[float, ...]:
-    """γ_1 … γ_m as the planner uses them."""
-    return tuple(sector_angles_deg(alpha_deg, sectors, tuple(directions_deg) if directions_deg else None))

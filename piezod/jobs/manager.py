@@ -734,7 +734,8 @@ class JobManager:
         self._hold(self._slot(robot), reason)
 
     def trace_of(self, job_id: int) -> NDArray[np.float64]:
-        """The executed path stored so far: dead reckoning from the board's executed count (estimated)."""
+        """The executed path stored so far, estimated: dead reckoning from the board's executed count, or for a
+        closed-loop job its controller's estimates (each measurement moved on by what ran since)."""
         self.records.get(job_id)
         return self.store.load_trace(job_id)
 
@@ -1208,7 +1209,8 @@ class _ProgressRecorder:
             segments_acked=progress.segments_acked,
             segments_done=progress.segments_done,
             leg=progress.leg,
-            estimated_position_um=list(progress.position_um),  # dead reckoning from the board's count
+            # estimated: dead reckoning from the board's count (a closed loop's: the measurement moved on)
+            estimated_position_um=list(progress.position_um),
             **self._measured(),
         )
 
