@@ -16,7 +16,7 @@ from fastapi_offline import FastAPIOffline
 from piezod import __version__
 from piezod.api.errors import API_KEY_HEADER, install_error_handlers
 from piezod.api.middleware import BodyLimit, Timing
-from piezod.api.routes import Context, events, health, jobs, robots
+from piezod.api.routes import Context, console, events, geometry, health, jobs, robots
 from piezod.api.schemas import ERRORS
 from piezod.daemon.daemon import Daemon
 from piezod.daemon.metrics import Metrics
@@ -47,7 +47,11 @@ def create_app(daemon: Daemon, *, api_key: str | None = None, max_body_bytes: in
         if not secrets.compare_digest(given.encode(), api_key.encode()):
             raise HTTPException(401, "wrong API key")
 
-    context = Context(daemon, daemon.manager, [Depends(require_key)], metrics, daemon.plotters, daemon.manager.pacer)
-    for area in (jobs, robots, events, health):
+    context = Context(
+        daemon, daemon.manager, [Depends(require_key)], metrics, daemon.plotters, daemon.manager.pacer,
+        api_key_required=api_key is not None,
+    )  # fmt: skip
+    for area in (jobs, geometry, robots, events, health, console):
         app.include_router(area.router(context))
+    app.mount("/console", console.assets(), name="console")
     return app

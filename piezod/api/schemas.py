@@ -117,6 +117,17 @@ class ReplansOut(BaseModel):
     total: int
 
 
+class JobEventOut(BaseModel):
+    at: float = Field(description="Unix s")
+    state: JobState
+    reason: str
+
+
+class JobEventsOut(BaseModel):
+    job: int
+    events: list[JobEventOut] = Field(description="every state the job went through, oldest first, with why")
+
+
 class JobSummaryOut(BaseModel):
     """A job as listings show it: small, whatever its curve (the request itself is in GET /v1/jobs/{id})."""
 
@@ -183,11 +194,38 @@ class TraceOut(BaseModel):
         "board executed (no tracker), which is not a measurement"
     )
     unit: str
+    total: int = Field(description="samples recorded (more than given with ?max_samples)")
     samples: list[list[float | None]] = Field(
         description="[t, x_um, y_um, segment] in order: t the exposure time (Unix s; null for an estimate), segment "
         "the one in progress (0 before the first; for an estimate, the segments executed)"
     )
     quality: QualityOut | None
+
+
+class CurveRunOut(BaseModel):
+    centre_um: list[list[float]] = Field(description="the curve, [x, y] points in order")
+    upper_um: list[list[float]] = Field(description="g* = C + εN beside it")
+    lower_um: list[list[float]] = Field(description="g** = C − εN")
+
+
+class LegRunOut(BaseModel):
+    first_leg: int = Field(description="the 1-based number of the first leg of this run")
+    points_um: list[list[float]] = Field(description="its vertices: where the first leg starts, then leg ends")
+    sectors: list[int] = Field(description="the sector of the leg ending at each vertex after the first")
+
+
+class GeometryOut(BaseModel):
+    """What a picture of a job shows inside a window, at most ``max_points`` points of each kind: the curve in
+    runs that cross the window, its tube (between g* and g**, and a disc of radius ε at each end), the legs."""
+
+    window_um: list[float] | None = Field(description="[x_min, y_min, x_max, y_max], or null: everything")
+    epsilon_um: float
+    ends_um: list[list[float]] = Field(description="the curve's start and end (the goal)")
+    curve: list[CurveRunOut]
+    legs_total: int | None = Field(description="legs in the plan (null without one: POST /v1/geometry)")
+    decimated: bool = Field(description="legs shorter than a pixel (window / max_points) were merged")
+    legs: list[LegRunOut]
+    sector_angles_deg: list[float] | None = Field(description="where each sector points, as planned")
 
 
 class MeasuredPositionOut(BaseModel):
@@ -293,7 +331,8 @@ class RobotOut(BaseModel):
     connected: bool
     problem: str = Field(description="why the robot cannot take a job, if that is known ('' otherwise)")
     board_state: str | None
-    faults: int | None
+    faults: int | None = Field(description="the board's fault flags (bit code − 1 per FAULT code)")
+    fault_names: list[str] = Field(description="the active faults by name: watchdog, overcurrent, open_sector, …")
     queue_depth: int | None = Field(description="segments in the board's own queue")
     boot_id: int | None
     protocol: str | None
@@ -328,6 +367,7 @@ class EstopOut(BaseModel):
 class HealthOut(BaseModel):
     status: Literal["ok", "degraded"]
     version: str
+    api_key_required: bool = Field(description="changes (POST, DELETE) need the X-API-Key header")
     database: str
     robots: dict[str, dict[str, Any]]
 

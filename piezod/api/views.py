@@ -10,6 +10,7 @@ import time
 from collections.abc import AsyncIterator
 from typing import Any
 
+from firmware_protocol import Faults
 from piezod.api.documents import json_with_array, leg_rows
 from piezod.api.schemas import (
     CalibrationListOut,
@@ -102,6 +103,7 @@ def robot_out(view: RobotView) -> RobotOut:
         problem=robot.problem,
         board_state=state.name.lower() if state is not None else None,
         faults=int(s.status.faults) if s.status is not None else None,
+        fault_names=fault_names(s.status.faults) if s.status is not None else [],
         queue_depth=s.status.queue_depth if s.status is not None else None,
         boot_id=s.boot_id,
         protocol=f"{info.protocol_major}.{info.protocol_minor}" if info else None,
@@ -132,6 +134,10 @@ def robot_out(view: RobotView) -> RobotOut:
             rtt_ms=stats.rtt_s * 1e3 if stats.rtt_s is not None else None,
         ),
     )
+
+
+def fault_names(faults: Faults) -> list[str]:
+    return [str(flag.name).lower() for flag in Faults if flag and flag in faults]
 
 
 def position_out(view: RobotView) -> PositionOut:

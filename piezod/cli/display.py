@@ -66,9 +66,12 @@ def tracking_line(job: JobSummaryOut) -> str:
     reasons = ", ".join(f"{n} {why}" for why, n in sorted((t.get("replans_by_reason") or {}).items()))
     slowed = f" (slowed from {rule['slowed_from_um_s']:.4g})" if rule.get("slowed_from_um_s") else ""
     latency = t.get("correction_latency_p50_s")
+    head = (f"tracking: closed loop at {t.get('speed_um_s', 0):.4g} µm/s{slowed}, {t.get('amplitude_v', 0):g} V, "
+            f"legs planned in ε − {rule.get('margin_um', 0):.3g} µm")  # fmt: skip
+    if "replans" not in t:  # what it did is recorded when it ends (while it runs: GET /v1/events)
+        return head
     return (
-        f"tracking: closed loop at {t.get('speed_um_s', 0):.4g} µm/s{slowed}, {t.get('amplitude_v', 0):g} V, legs "
-        f"planned in ε − {rule.get('margin_um', 0):.3g} µm; {t.get('replans', 0)} re-plans"
+        f"{head}; {t['replans']} re-plans"
         + (f" ({reasons})" if reasons else "")
         + f", {t.get('legs_executed', 0)} legs executed"
         + (f", correction {1000 * latency:.1f} ms (median)" if latency is not None else "")

@@ -188,6 +188,7 @@ class TraceOut(TypedDict):
     job: int
     source: str
     unit: str
+    total: int
     samples: list[list[float | None]]
     quality: QualityOut | None
 
@@ -200,6 +201,7 @@ class RobotOut(TypedDict):
     problem: str
     board_state: str | None
     faults: int | None
+    fault_names: list[str]
     queue_depth: int | None
     boot_id: int | None
     protocol: str | None
@@ -231,6 +233,7 @@ class EstopOut(TypedDict):
 class HealthOut(TypedDict):
     status: str
     version: str
+    api_key_required: bool
     database: str
     robots: dict[str, dict[str, Any]]
 

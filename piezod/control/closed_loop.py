@@ -210,6 +210,8 @@ class ClosedLoop:
         self._finished = False
         self._holding = False
         self.last_estimate_um: tuple[float, float] | None = None  # where the robot is, by the last measurement
+        self.deviation_um: float | None = None  # of the last measurement from the curve (its foot point's)
+        self.worst_deviation_um: float | None = None  # of every measurement since the job started
         self.correction_latencies_s: list[float] = []  # measurement in → the re-plan's first segment sent
         self._decided_at: float | None = None
         self._estimated_at = math.nan
@@ -353,12 +355,23 @@ class ClosedLoop:
 
     # --- measurements --------------------------------------------------------------------------------
 
+    @property
+    def curve_fraction(self) -> float | None:
+        """How far along the curve the robot's last measured foot point lies (0 to 1): a closed loop's progress,
+        which its count of segments cannot tell (it makes them as it goes)."""
+        if self._foot_q is None:
+            return None
+        total = float(self.replanner.arc[-1])
+        return min(1.0, self.replanner.arc_um(self._foot_q) / total) if total > 0 else None
+
     def measured(self, t_exposure: float, x_um: float, y_um: float, now: float) -> Decision:
         """A measurement of the robot (exposed at ``t_exposure``): what to do about it."""
         if self._finished or self._started_at is None:
             return None
         s = self.settings
         foot = self.replanner.foot((x_um, y_um), self._foot_q)
+        self.deviation_um = foot.distance_um
+        self.worst_deviation_um = max(self.worst_deviation_um or 0.0, foot.distance_um)
         if foot.distance_um > s.hard_limit_um and not self._holding:
             self._holding = True
             reason = (f"the robot is {foot.distance_um:.3g} µm from the curve at ({x_um:.2f}, {y_um:.2f}) µm, "

@@ -222,17 +222,24 @@ class ClosedLoopRun:
         self._stop_listening()
         self._watchdog.cancel()
 
-    def record(self, mode: str, rule: CorrectionRule, calibration: Calibration, truncate: bool) -> dict[str, Any]:
+    @staticmethod
+    def started_record(rule: CorrectionRule, calibration: Calibration, truncate: bool) -> dict[str, Any]:
+        """A closed-loop job's record while it runs: how it is driven (what it did is known at its end)."""
+        return {
+            "mode": "closed",
+            "amplitude_v": calibration.amplitude_v,
+            "speed_um_s": rule.speed_um_s,
+            "rule": rule.as_dict(),
+            "board_queue": "truncate" if truncate else "short (the board's protocol has no TRUNCATE)",
+        }
+
+    def record(self, rule: CorrectionRule, calibration: Calibration, truncate: bool) -> dict[str, Any]:
         """The job's closed-loop record: the rule's numbers and what the controller did (its re-plans are
         ``controller.events``, stored apart)."""
         c = self.controller
         latencies = sorted(c.correction_latencies_s)
         return {
-            "mode": mode,
-            "amplitude_v": calibration.amplitude_v,
-            "speed_um_s": rule.speed_um_s,
-            "rule": rule.as_dict(),
-            "board_queue": "truncate" if truncate else "short (the board's protocol has no TRUNCATE)",
+            **self.started_record(rule, calibration, truncate),
             "replans": c.stats.replans,
             "replans_by_reason": dict(c.stats.by_reason),
             "legs_executed": c.legs_executed(),

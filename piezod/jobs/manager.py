@@ -315,7 +315,7 @@ class JobManager:
             self._check_can_calibrate(slot, request.calibration, calibration)
             return await in_daemon_thread(lambda: self.records.add(request, self.clock()))
         here = self.here(request.robot) if request.start == "here" else None
-        start = await self._compute("checking the curve", client, check_request, request, self.max_plan_legs, here)
+        start = await self.compute("checking the curve", client, check_request, request, self.max_plan_legs, here)
         if request.start != "here" and slot.current is None and not self.records.queued(request.robot, limit=1):
             self.check_at_start(slot, start, request.epsilon_um)  # else the robot moves before it starts: checked then
         return await in_daemon_thread(lambda: self.records.add(request, self.clock()))
@@ -434,7 +434,7 @@ class JobManager:
         """
         calibration = self.calibration_for(request)
         self.check_board_limits(request, calibration)
-        plan, summary = await self._compute(
+        plan, summary = await self.compute(
             "planning", client, plan_job, request, calibration, self.max_plan_legs, check=True
         )
         if plan.switching_points > self.max_plan_legs:
@@ -470,7 +470,7 @@ class JobManager:
                 field="frequency_hz",
             )
 
-    async def _compute(self, what: str, client: str, function: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    async def compute(self, what: str, client: str, function: Callable[..., T], *args: Any, **kwargs: Any) -> T:
         """Work a request asks for, in a worker process: bounded in time, in number, and per client.
 
         A child that works longer than ``NICE_AFTER_S`` is lowered to the lowest CPU priority, so
@@ -916,6 +916,7 @@ class JobManager:
                 asyncio.get_running_loop().create_task(self._hold_job(job_id, reason), name=f"hold job {job_id}")
 
             run = live.closed_loop = ClosedLoopRun(steering, robot, slot.tracker, on_replan=replanned, on_hold=hold)
+            self.records.set_tracking(job.id, run.started_record(rule, calibration, truncate))
             what = closed_loop.running_reason(rule, calibration, truncate)
         else:
             what = f"streaming {total} segments"
@@ -925,8 +926,10 @@ class JobManager:
         except (BoardError, asyncio.CancelledError) as err:
             if sampler is not None:
                 sampler.stop()
-            if run is not None:
+            if run is not None:  # what the loop did up to the ESTOP, the cancel, the lost board
                 run.close()
+                replans = run.controller.events[: closed_loop.MAX_STORED_REPLANS]
+                self.records.set_tracking(job.id, run.record(rule, calibration, truncate), replans)
             self._not_streamed(job, err)
             return
         finally:
@@ -936,7 +939,7 @@ class JobManager:
         recorder.final(result)
         if run is not None:
             run.close()
-            record = run.record(mode, rule, calibration, truncate)
+            record = run.record(rule, calibration, truncate)
             self.records.set_tracking(job.id, record, run.controller.events[: closed_loop.MAX_STORED_REPLANS])
             result = dataclasses.replace(
                 result,
@@ -1220,7 +1223,13 @@ class _ProgressRecorder:
         latest = tracker.current() if tracker is not None else None
         if latest is None:
             return {}
-        return {"measured_position_um": [latest.x_um, latest.y_um], "measured_at": latest.t}
+        measured: dict[str, Any] = {"measured_position_um": [latest.x_um, latest.y_um], "measured_at": latest.t}
+        closed = self.live.closed_loop
+        if closed is not None and closed.controller.deviation_um is not None:  # its own foot point of each sample
+            measured["deviation_um"] = closed.controller.deviation_um
+            measured["worst_deviation_um"] = closed.controller.worst_deviation_um
+            measured["curve_fraction"] = closed.controller.curve_fraction
+        return measured
 
     def _progress(self, progress: StreamProgress) -> Progress:
         self.total = max(self.total, progress.segments_sent)  # a closed loop's total was an estimate

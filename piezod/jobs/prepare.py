@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from piezod.errors import CurveError, ExpressionError, ParameterError, PlanningError
+from piezod.geometry import Window, curve_geometry
 from piezod.jobs.model import JobRequest, ParametricCurveSpec
 from piezod.planning.curves import Curve, CurveSamples, sample_curve
 from piezod.planning.expressions import parse
@@ -36,15 +37,7 @@ def check_curve(request: JobRequest, max_plan_legs: int, here_um: tuple[float, f
             somewhere in its range (``field`` names the part of the body).
         ParameterError: the curve is far too long for ε, or the start point is outside the tube.
     """
-    try:
-        curve = request.build_curve()
-        samples = sample_curve(curve, request.epsilon_um)  # domain errors, jumps, cusps: the submitter's, now
-    except ExpressionError as err:
-        err.field = err.field or _expression_field(request)
-        raise
-    except CurveError as err:
-        err.field = f"curve.{err.field}" if err.field else "curve"
-        raise
+    curve, samples = _sampled(request)
     # Legs of this method average 2-3 ε along the curve: a quarter of length / ε legs is a floor.
     estimate = samples.length / (4 * request.epsilon_um)
     if estimate > max_plan_legs:
@@ -65,6 +58,26 @@ def check_curve(request: JobRequest, max_plan_legs: int, here_um: tuple[float, f
                 field="start",
             )
     return curve
+
+
+def _sampled(request: JobRequest) -> tuple[Curve, CurveSamples]:
+    """The request's curve and its samples; its errors name the field of the body they are about."""
+    try:
+        curve = request.build_curve()
+        return curve, sample_curve(curve, request.epsilon_um)  # domain errors, jumps, cusps: the submitter's, now
+    except ExpressionError as err:
+        err.field = err.field or _expression_field(request)
+        raise
+    except CurveError as err:
+        err.field = f"curve.{err.field}" if err.field else "curve"
+        raise
+
+
+def request_geometry(request: JobRequest, window: Window | None, max_points: int, *, accepted: bool) -> dict[str, Any]:
+    """A request's curve and tube for a picture (``piezod.geometry``), for a worker process (the curve itself does
+    not pickle). An ``accepted`` job's curve was checked when it was submitted; any other gets those checks first."""
+    curve = request.build_curve() if accepted else _sampled(request)[0]
+    return curve_geometry(curve, request.epsilon_um, window, max_points)
 
 
 def start_of(request: JobRequest, here_um: tuple[float, float] | None) -> str | tuple[float, float]:

@@ -83,7 +83,7 @@ MIN_WAIT_S = 0.001
 class StreamConfig:
     connect_timeout_s: float = 3.0  # a job waits this long for an unconnected board
     command_timeout_s: float = 2.0  # STOP, HOLD, RESUME, CLEAR_FAULT must be confirmed within this
-    progress_interval_s: float = 0.2  # how often a running stream reports progress
+    progress_interval_s: float = 0.1  # how often a running stream reports progress (a page draws at this rate)
     start_after_s: float = 0.005  # START once this much excitation is queued (or the job is all sent)
     host: HostConfig = field(default_factory=HostConfig)
 

@@ -196,6 +196,9 @@ async def test_estop_overtakes_a_closed_loop_even_while_it_replaces_the_boards_q
         assert at - asked < 0.1
         done = await finished(d, job.id, 5.0)
         assert done.state is JobState.ESTOPPED
+        assert done.tracking is not None and done.tracking["mode"] == "closed"  # what it did up to the ESTOP
+        assert done.tracking["replans"] >= 1 and done.tracking["legs_executed"] >= 1
+        assert len(await asyncio.to_thread(d.manager.replans_of, job.id)) == done.tracking["replans"]
         executed = len(d.emulators["a"].log)
         await asyncio.sleep(0.3)
         assert len(d.emulators["a"].log) <= executed  # nothing runs after it, re-plans or not

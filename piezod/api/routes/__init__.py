@@ -29,6 +29,7 @@ class Context:
     metrics: Metrics
     plotters: ChildPool
     pacer: Pacer  # one step of heavy work on the loop at a time (the manager's)
+    api_key_required: bool = False
 
 
 def client_of(http: Request) -> str:

@@ -26,7 +26,8 @@ def router(context: Context) -> APIRouter:
     async def events(
         last_event_id: Annotated[str | None, Header(description="resume after this event id")] = None,
     ) -> AsyncIterator[ServerSentEvent]:
-        """Server-Sent Events: ``job`` (state changes), ``progress`` (5 a second per running job), ``robot``.
+        """Server-Sent Events: ``job`` (state changes), ``progress`` (10 a second per running job), ``robot``,
+        ``replan`` (a closed loop's).
 
         Every event has an id, unique and increasing across restarts. A new stream starts with a
         snapshot (each robot's state, and each job not finished, in the shape of later events, all

@@ -23,7 +23,8 @@ def router(context: Context) -> APIRouter:
             r["connected"] and not r["estopped"] and (r["tracker"] is None or r["tracker"]["connected"])
             for r in robots.values()
         )
-        return HealthOut(status="ok" if healthy else "degraded", version=__version__, database=database, robots=robots)
+        return HealthOut(status="ok" if healthy else "degraded", version=__version__, database=database, robots=robots,
+                         api_key_required=context.api_key_required)  # fmt: skip
 
     @routes.get("/metrics", response_class=Response)
     async def prometheus() -> Response:

@@ -17,7 +17,7 @@ from fastapi.responses import StreamingResponse
 
 from piezod.api.documents import csv_samples, json_with_array, sample_rows
 from piezod.api.routes import Context, client_of
-from piezod.api.schemas import JobListOut, JobOut, PlanOut, ReplansOut, TraceOut
+from piezod.api.schemas import JobEventOut, JobEventsOut, JobListOut, JobOut, PlanOut, ReplansOut, TraceOut
 from piezod.api.views import job_document, job_summary, plan_document, plan_out
 from piezod.errors import InputError, JobNotFoundError
 from piezod.jobs.model import JobRequest
@@ -101,15 +101,23 @@ def router(context: Context) -> APIRouter:
         response_model=TraceOut,
         responses={200: {"content": {"text/csv": {}}, "description": "JSON, or with ?format=csv t,x_um,y_um,segment"}},
     )
-    async def trace(job_id: JobId, format: Literal["json", "csv"] = "json") -> StreamingResponse:
+    async def trace(
+        job_id: JobId,
+        format: Literal["json", "csv"] = "json",
+        max_samples: Annotated[int | None, Query(ge=2, le=10**9, description="every k-th sample, and the last")] = None,
+    ) -> StreamingResponse:
         """What the robot did: the positions its tracker measured while the job ran, with the verdict on them;
         without a tracker, the estimate (dead reckoning from the board's count), labelled as such.
-        ``?format=csv`` (or /trace.csv): t,x_um,y_um,segment per line."""
+        ``?format=csv`` (or /trace.csv): t,x_um,y_um,segment per line. ``?max_samples=N`` thins the JSON to
+        at most N samples (evenly, keeping the first and the last): a picture of a 10⁶-segment job."""
         job = manager.get(job_id)
         if format == "csv":
             return await trace_csv(job_id)
         source, samples = await asyncio.to_thread(manager.samples_of, job_id)
-        head = {"job": job_id, "source": source, "unit": "µm", "quality": job.quality}
+        total = len(samples)
+        if max_samples is not None and total > max_samples:
+            samples = samples[np.unique(np.linspace(0, total - 1, max_samples).round().astype(np.int64))]
+        head = {"job": job_id, "source": source, "unit": "µm", "quality": job.quality, "total": total}
         return StreamingResponse(
             json_with_array(pacer, head, "samples", len(samples), sample_rows(samples)), media_type=JSON
         )
@@ -128,6 +136,12 @@ def router(context: Context) -> APIRouter:
             headers={"Content-Disposition": f'attachment; filename="job-{job_id}-trace-{source}.csv"',
                      "X-Piezod-Trace-Source": source},
         )  # fmt: skip
+
+    @routes.get("/v1/jobs/{job_id}/events", response_model=JobEventsOut)
+    async def job_events(job_id: JobId) -> JobEventsOut:
+        """Every state the job went through, oldest first, with the reason recorded for each."""
+        events = await asyncio.to_thread(manager.events, job_id)
+        return JobEventsOut(job=job_id, events=[JobEventOut(at=e.at, state=e.state, reason=e.reason) for e in events])
 
     @routes.get("/v1/jobs/{job_id}/replans", response_model=ReplansOut)
     async def replans(

@@ -1,0 +1,86 @@
+"""What pictures are drawn from: a job's curve, tube and legs inside a window, decimated to the page's pixels.
+
+The curve is built and sampled in a worker process (an expression's work is never the loop's);
+the legs are cut from the plan's arrays in a thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
+
+from piezod.api.routes import Context, client_of
+from piezod.api.routes.jobs import JobId
+from piezod.api.schemas import GeometryOut
+from piezod.errors import InputError
+from piezod.geometry import MAX_POINTS, Window, legs_geometry
+from piezod.jobs.model import JobRequest
+from piezod.jobs.prepare import request_geometry
+
+#: a picture's points of each kind unless it asks (a wide screen's pixels)
+DEFAULT_POINTS = 4000
+Coordinate = Annotated[float | None, Query(ge=-1e9, le=1e9, description="µm; give all four or none")]
+MaxPoints = Annotated[int, Query(ge=2, le=MAX_POINTS, description="at most this many points of each kind")]
+
+
+def window_of(
+    x_min: Coordinate = None, y_min: Coordinate = None, x_max: Coordinate = None, y_max: Coordinate = None
+) -> Window | None:
+    """The window a picture asks for, or None (everything)."""
+    given = [v for v in (x_min, y_min, x_max, y_max) if v is not None]
+    if not given:
+        return None
+    if len(given) != 4 or x_min is None or y_min is None or x_max is None or y_max is None:
+        raise InputError("a window needs all four of x_min, y_min, x_max and y_max (or none of them)", field="x_min")
+    if not (x_min < x_max and y_min < y_max):
+        raise InputError(f"an empty window: x from {x_min:g} to {x_max:g}, y from {y_min:g} to {y_max:g}",
+                         field="x_max")  # fmt: skip
+    return Window(x_min, y_min, x_max, y_max)
+
+
+InWindow = Annotated[Window | None, Depends(window_of)]
+
+
+def router(context: Context) -> APIRouter:
+    manager = context.manager
+    routes = APIRouter(tags=["jobs"])
+
+    @routes.get("/v1/jobs/{job_id}/geometry", response_model=GeometryOut)
+    async def job_geometry(
+        job_id: JobId, http: Request, window: InWindow, max_points: MaxPoints = DEFAULT_POINTS
+    ) -> Any:
+        """The job's curve, its ε-tube and its planned legs inside a window (all of them without one), with at
+        most ``max_points`` points of each kind: what a picture of it shows at that zoom."""
+        job = manager.get(job_id)
+        if job.request.curve is None:
+            raise HTTPException(409, f"job {job_id} is a calibration: it has no curve")
+        drawn = await manager.compute(
+            "drawing", client_of(http), request_geometry, job.request, window, max_points, accepted=True
+        )
+        plan = await asyncio.to_thread(manager.plan_of, job_id)
+        legs: dict[str, Any] = {"legs_total": None, "decimated": False, "legs": []}
+        angles = None
+        if plan is not None:
+            legs = await asyncio.to_thread(legs_geometry, plan.starts, plan.ends, plan.sectors, window, max_points)
+            angles = list(plan.settings.sector_angles_deg())
+        return {"window_um": window.as_list() if window else None, **drawn, **legs, "sector_angles_deg": angles}
+
+    @routes.post("/v1/geometry", response_model=GeometryOut, dependencies=list(context.changes))
+    async def preview_geometry(
+        request: JobRequest,
+        http: Request,
+        window: InWindow,
+        max_points: MaxPoints = DEFAULT_POINTS,
+    ) -> Any:
+        """A request's curve and its ε-tube, before it is a job (legs: POST /v1/plan): a preview's background."""
+        if request.curve is None:
+            raise InputError("a calibration request has no curve to draw", field="curve")
+        drawn = await manager.compute(
+            "drawing", client_of(http), request_geometry, request, window, max_points, accepted=False
+        )
+        empty: dict[str, Any] = {"legs_total": None, "decimated": False, "legs": [], "sector_angles_deg": None}
+        return {"window_um": window.as_list() if window else None, **drawn, **empty}
+
+    return routes

@@ -1,0 +1,168 @@
+"""What a picture of a job needs, for a window and a resolution: the curve, its ε-tube, the legs.
+
+The web console draws from these (``GET /v1/jobs/{id}/geometry``, ``POST /v1/geometry``): a
+plan of 10⁵ legs is 10 MB of JSON and a curve fine enough to show each of its legs is more, so
+the page asks for what its view shows, at the resolution of its screen, and gets at most
+``max_points`` points of each kind whatever the job's size. Pure functions over numpy arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from piezod.planning.curves import Curve
+
+FloatArray = NDArray[np.float64]
+
+#: the whole curve is first sampled this finely to find where it crosses a window
+COARSE_SAMPLES = 20_001
+#: the most points of each kind one answer may hold
+MAX_POINTS = 20_000
+
+
+@dataclass(frozen=True)
+class Window:
+    """A rectangle of the job frame, µm."""
+
+    x_min: float
+    y_min: float
+    x_max: float
+    y_max: float
+
+    @property
+    def diagonal_um(self) -> float:
+        return float(np.hypot(self.x_max - self.x_min, self.y_max - self.y_min))
+
+    def grown(self, by_um: float) -> Window:
+        return Window(self.x_min - by_um, self.y_min - by_um, self.x_max + by_um, self.y_max + by_um)
+
+    def as_list(self) -> list[float]:
+        return [self.x_min, self.y_min, self.x_max, self.y_max]
+
+
+def curve_geometry(curve: Curve, epsilon_um: float, window: Window | None, max_points: int) -> dict[str, Any]:
+    """The curve and its tube's sides g* and g** inside ``window`` (all of it for None), as runs of points.
+
+    A run is a stretch of the curve that stays in the window (grown by ε), sampled uniformly in the
+    curve's parameter with at most ``max_points`` points over all runs. The tube is the strip
+    between g* and g** plus a disc of radius ε at each end of the curve (``ends_um``).
+    """
+    coarse_q = np.linspace(curve.q_start, curve.q_end, COARSE_SAMPLES)
+    if window is None:
+        intervals = [(curve.q_start, curve.q_end)]
+    else:
+        x, y, *_ = curve.evaluate(coarse_q)
+        intervals = _intervals_in(coarse_q, x, y, window.grown(epsilon_um))
+        if len(intervals) > max_points // 8:  # a curve that crosses the window that often: one stretch over all
+            intervals = [(intervals[0][0], intervals[-1][1])]
+    runs = []
+    span = sum(b - a for a, b in intervals)
+    for q_a, q_b in intervals:
+        count = max(2, int(max_points * (q_b - q_a) / span)) if span > 0 else 2
+        runs.append(_run(curve, epsilon_um, np.linspace(q_a, q_b, count), window))
+    start, end = curve.point_at(curve.q_start), curve.point_at(curve.q_end)
+    return {
+        "epsilon_um": epsilon_um,
+        "ends_um": [[start[0], start[1]], [end[0], end[1]]],
+        "curve": runs,
+    }
+
+
+def _intervals_in(q: FloatArray, x: FloatArray, y: FloatArray, window: Window) -> list[tuple[float, float]]:
+    """The stretches of q whose chords between samples come near the window, merged."""
+    chord = np.hypot(np.diff(x), np.diff(y))  # the curve between two samples stays about this close to its chord
+    lo_x, hi_x = np.minimum(x[:-1], x[1:]) - chord, np.maximum(x[:-1], x[1:]) + chord
+    lo_y, hi_y = np.minimum(y[:-1], y[1:]) - chord, np.maximum(y[:-1], y[1:]) + chord
+    near = (hi_x >= window.x_min) & (lo_x <= window.x_max) & (hi_y >= window.y_min) & (lo_y <= window.y_max)
+    return [(float(q[a]), float(q[b])) for a, b in _runs_of(near)]
+
+
+def _runs_of(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """(first, last + 1) of each run of True in ``mask``: cells i to j cover samples i to j + 1."""
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return list(zip(starts.tolist(), stops.tolist(), strict=True))
+
+
+def _run(curve: Curve, epsilon_um: float, q: FloatArray, window: Window | None) -> dict[str, list[list[float]]]:
+    x, y, dx, dy, _, _ = curve.evaluate(q)
+    w = np.hypot(dx, dy)
+    w[w == 0] = 1.0  # a stopped curve is refused before it is planned; this only keeps a picture finite
+    normal = np.column_stack((-dy / w, dx / w)) * curve.upper_side  # towards g*
+    centre = np.column_stack((x, y))
+    upper, lower = centre + epsilon_um * normal, centre - epsilon_um * normal
+    finite = np.all(np.isfinite(np.hstack((upper, lower))), axis=1)  # a picture skips what cannot be drawn
+    centre, upper, lower = centre[finite], upper[finite], lower[finite]
+    if window is not None:
+        extent = window.diagonal_um
+    else:
+        extent = float(np.hypot(*np.ptp(centre, axis=0))) if len(centre) else epsilon_um
+    resolution = min(extent, epsilon_um) / len(q)
+    return {
+        "centre_um": _rounded(centre, resolution),
+        "upper_um": _rounded(upper, resolution),
+        "lower_um": _rounded(lower, resolution),
+    }
+
+
+def legs_geometry(
+    starts: FloatArray, ends: FloatArray, sectors: NDArray[np.int_], window: Window | None, max_points: int
+) -> dict[str, Any]:
+    """The legs that cross ``window`` (all of them for None), as runs of connected vertices.
+
+    Vertices closer to the one before than the window's diagonal / ``max_points`` (a pixel, at the
+    page's resolution) are dropped, so a run holds at most about ``max_points`` points over all runs;
+    a kept vertex's sector is the one of the leg that ends there (the last of the legs it stands for).
+    """
+    n = len(sectors)
+    if n == 0:
+        return {"legs_total": 0, "decimated": False, "legs": []}
+    path = np.vstack((starts[:1], ends))
+    if window is None:
+        visible = np.ones(n, dtype=bool)
+        extent = float(np.hypot(*np.ptp(path, axis=0)))
+    else:
+        a, b = path[:-1], path[1:]
+        visible = (
+            (np.maximum(a[:, 0], b[:, 0]) >= window.x_min) & (np.minimum(a[:, 0], b[:, 0]) <= window.x_max)
+            & (np.maximum(a[:, 1], b[:, 1]) >= window.y_min) & (np.minimum(a[:, 1], b[:, 1]) <= window.y_max)
+        )  # fmt: skip
+        extent = window.diagonal_um
+    stretches = [np.arange(first, stop + 1) for first, stop in _runs_of(visible)]  # leg k: vertex k to k + 1
+    pixel_um = extent / max(max_points, 1)
+    while True:  # a path that winds more than its extent shows: coarser pixels until it fits
+        chosen = [vertices[_thinned(path[vertices], pixel_um)] for vertices in stretches]
+        if sum(len(c) for c in chosen) <= max(max_points, 2 * len(stretches)) or pixel_um <= 0:
+            break
+        pixel_um *= 2
+    runs = [
+        {
+            "first_leg": int(vertices[0]) + 1,
+            "points_um": _rounded(path[kept], pixel_um),
+            "sectors": sectors[kept[1:] - 1].tolist(),  # of the leg ending at each vertex after the first
+        }
+        for vertices, kept in zip(stretches, chosen, strict=True)
+    ]
+    decimated = any(len(kept) < len(vertices) for vertices, kept in zip(stretches, chosen, strict=True))
+    return {"legs_total": n, "decimated": decimated, "legs": runs}
+
+
+def _thinned(points: FloatArray, pixel_um: float) -> NDArray[np.int_]:
+    """Indices of the points to draw: the first and last, and each one in another pixel than the one before."""
+    if len(points) <= 2 or pixel_um <= 0:
+        return np.arange(len(points))
+    cells = np.floor(points / pixel_um).astype(np.int64)
+    moved = np.any(cells[1:] != cells[:-1], axis=1)
+    keep = np.concatenate(([True], moved))
+    keep[-1] = True
+    return np.flatnonzero(keep)
+
+
+def _rounded(points: FloatArray, resolution_um: float) -> list[list[float]]:
+    """Points as JSON lists, to a tenth of the picture's resolution: half the digits of a float's, or less."""
+    decimals = int(np.clip(np.ceil(-np.log10(resolution_um / 10)), 0, 12)) if resolution_um > 0 else 12
+    return np.round(points, decimals).tolist()  # type: ignore[no-any-return]
