@@ -8,7 +8,7 @@ As in the lab: `piezod serve` in one process, the board of robot "stage" in anot
 an slcan adapter on a pty: a saturated 1 Mbit/s CAN bus carries about 7 000 segments a second), and the page in
 Debian's chromium (headless, software rendering: no GPU, a lab PC's worst case), driven by Playwright.
 
-**live**: a job of about 70 000 legs (y = sin x over ±1200 µm, ε = 0.02 µm, one segment each) streams while the
+**live**: a job of about 10⁵ legs (y = sin x over ±1800 µm, ε = 0.02 µm, one segment each) streams while the
 page shows it on #/live. Measured in the page: the progress events it receives a second, how late each arrives
 (the page's clock against the event's time: one machine, one clock), how long each frame takes to draw, the
 main thread's long tasks (> 50 ms), the JavaScript heap at the start and at the end.
@@ -41,7 +41,7 @@ from tests.processes import Server, board, slcan_robot
 
 NODE = 5
 SPEED_UM_S = 2000.0  # legs of about 0.07 µm: 35 µs each, faster than the bus carries them
-ZIGZAG = {"kind": "function", "expr": "sin(x)", "x_start": -1200.0, "x_end": 1200.0}
+ZIGZAG = {"kind": "function", "expr": "sin(x)", "x_start": -1800.0, "x_end": 1800.0}
 FINISHED = {"completed", "cancelled", "estopped", "failed", "interrupted"}
 
 
@@ -72,17 +72,24 @@ def wait_state(http: httpx.Client, job_id: int, states: set[str], timeout_s: flo
 
 
 INSTRUMENT = """() => {
-    window.bench = {lags: [], longTasks: 0, started: Date.now()};
+    window.bench = {lags: [], arrivals: [], longTasks: 0, started: Date.now()};
     new PerformanceObserver((list) => { window.bench.longTasks += list.getEntries().length; })
         .observe({type: "longtask", buffered: false});
     const live = window.piezod.views.live;
     const original = live.onProgress.bind(live);
-    live.onProgress = (event) => { window.bench.lags.push(Date.now() - 1000 * event.at); original(event); };
+    live.onProgress = (event) => {
+        if (event.job === live.jobId) {
+            window.bench.lags.push(Date.now() - 1000 * event.at);
+            window.bench.arrivals.push(Date.now());
+        }
+        original(event);
+    };
     live.plot.frameMs.length = 0;
 }"""
 
 COLLECT = """() => ({
-    lags: window.bench.lags, longTasks: window.bench.longTasks, frames: window.piezod.views.live.plot.frameMs,
+    lags: window.bench.lags, arrivals: window.bench.arrivals, longTasks: window.bench.longTasks,
+    frames: window.piezod.views.live.plot.frameMs,
     events: window.piezod.views.live.events, heap: performance.memory.usedJSHeapSize,
     measured: window.piezod.views.live.plot.measured?.length ?? 0,
     estimated: window.piezod.views.live.plot.estimated?.length ?? 0,
@@ -98,6 +105,12 @@ DRAW_20 = """() => { const p = %s; const t = [];
 def percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))] if ordered else float("nan")
+
+
+def events_per_s(arrivals_ms: list[float]) -> float:
+    """The rate between the first event and the last (the job's start and end have none)."""
+    span_s = (arrivals_ms[-1] - arrivals_ms[0]) / 1000 if len(arrivals_ms) > 1 else 0.0
+    return (len(arrivals_ms) - 1) / span_s if span_s > 0 else float("nan")
 
 
 def heap_mb(page: Page) -> float:
@@ -120,7 +133,7 @@ def live_part(page: Page, server: Server) -> dict[str, Any]:
     return {
         "job": job_id, "state": job["state"], "segments": job["progress"]["segments_done"],
         "segments_per_s": job["progress"]["segments_done"] / running_s, "running_s": running_s,
-        "events_per_s": seen["events"] / running_s, "lag_ms": seen["lags"], "frames_ms": seen["frames"],
+        "events_per_s": events_per_s(seen["arrivals"]), "lag_ms": seen["lags"], "frames_ms": seen["frames"],
         "long_tasks": seen["longTasks"], "heap_before_mb": heap_before, "heap_after_mb": seen["heap"] / 1e6,
         "path_points": seen["estimated"] + seen["measured"],
     }  # fmt: skip
@@ -185,7 +198,8 @@ def million_part(page: Page, server: Server) -> dict[str, Any]:
     return {
         "segments": job["progress"]["segments_done"], "planned_segments": plan["segments"], "state": job["state"],
         "running_s": job["timings"]["running_s"], "heaps_mb": heaps, "path_points": kept,
-        "events": seen["events"], "lag_ms": seen["lags"], "frames_ms": seen["frames"], "long_tasks": seen["longTasks"],
+        "events": seen["events"], "lag_ms": seen["lags"], "arrivals": seen["arrivals"], "frames_ms": seen["frames"],
+        "long_tasks": seen["longTasks"],
     }  # fmt: skip
 
 
@@ -195,7 +209,7 @@ def report(results: dict[str, dict[str, Any]], markdown: bool) -> None:
     rows += [
         ("live: job streamed", f"{live['segments']} segments in {live['running_s']:.1f} s "
                                f"({live['segments_per_s']:.0f} segments/s), {live['state']}"),
-        ("live: progress events received by the page", f"{live['events_per_s']:.1f} a second"),
+        ("live: progress events received by the page", f"{live['events_per_s']:.2f} a second"),
         ("live: event lag (page clock − event time)", f"p50 {percentile(live['lag_ms'], 0.5):.1f} ms, "
          f"p99 {percentile(live['lag_ms'], 0.99):.1f} ms, max {max(live['lag_ms']):.1f} ms"),
         ("live: frame draw", f"p50 {percentile(live['frames_ms'], 0.5):.1f} ms, "
@@ -218,7 +232,8 @@ def report(results: dict[str, dict[str, Any]], markdown: bool) -> None:
              f"{m['running_s']:.0f} s, {m['state']}"),
             ("million: JS heap every 15 s", f"{heaps} MB"),
             ("million: live path kept, every 15 s", f"{', '.join(map(str, m['path_points']))} points (at most 50 000)"),
-            ("million: event lag", f"p99 {percentile(m['lag_ms'], 0.99):.1f} ms; long tasks {m['long_tasks']}"),
+            ("million: progress events, their lag", f"{events_per_s(m['arrivals']):.2f} a second; "
+             f"p99 {percentile(m['lag_ms'], 0.99):.1f} ms late; long tasks (> 50 ms) {m['long_tasks']}"),
         ]  # fmt: skip
     if markdown:
         print("| measured | result |\n|---|---|")

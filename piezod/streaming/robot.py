@@ -322,7 +322,9 @@ class Robot:
                         break  # the rest would only be refused by the latched board
             job = self._job
             if job is not None and job.on_progress is not None and loop.time() >= job.next_progress:
-                job.next_progress = loop.time() + self.config.progress_interval_s
+                # at a fixed rate (a page draws at it), not drifting later by each report's own lateness
+                now, following = loop.time(), job.next_progress + self.config.progress_interval_s
+                job.next_progress = following if following > now else now + self.config.progress_interval_s
                 job.report(self.session)
             deadline = self.session.next_deadline()
             if job is not None and job.on_progress is not None:

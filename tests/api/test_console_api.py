@@ -13,6 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
+from firmware_protocol import FaultCode
 from piezod.api.app import create_app
 from piezod.api.routes.console import assets_dir
 from piezod.daemon.config import parse_config
@@ -185,6 +186,18 @@ async def test_health_says_whether_changes_need_the_key(tmp_path: Path) -> None:
             robot = (await client.get("/v1/robots/stage")).json()
             assert robot["fault_names"] == [] and robot["faults"] == 0
         await daemon.close()
+
+
+async def test_a_faulted_board_names_its_faults(tmp_path: Path) -> None:
+    daemon, api = await started(tmp_path)
+    async with api:
+        daemon.emulators["stage"].inject_fault(FaultCode.OVERCURRENT)
+        async with asyncio.timeout(10):
+            while not (robot := (await api.get("/v1/robots/stage")).json())["fault_names"]:
+                await asyncio.sleep(0.05)
+    await daemon.close()
+    assert robot["fault_names"] == ["overcurrent"] and robot["faults"] == 1 << (FaultCode.OVERCURRENT - 1)
+    assert robot["board_state"] == "fault"
 
 
 async def test_the_page_and_its_assets_come_from_the_package(api: httpx.AsyncClient) -> None:

@@ -352,3 +352,55 @@ def test_pause_resume_and_cancel_from_the_live_view(console: Console, server: Se
     expect(page.locator("#live-facts")).to_contain_text("cancelled")
     expect(page.locator("#live-cancel")).to_be_disabled()
     console.check()
+
+
+def test_a_robot_without_a_tracker_is_drawn_by_its_estimate_and_says_so(
+    browser: Browser, tmp_path: Path, screens: Path
+) -> None:
+    config = tmp_path / "piezod.toml"
+    config.write_text('[[robot]]\nname = "blind"\nemulated = true\n[robot.emulator]\ntracker = false\n', "utf-8")
+    server = Server(config, tmp_path / "state")
+    console = console_page(browser, server.url, screens)
+    page = console.page
+    try:
+        curve = {"kind": "function", "expr": "100*sin(x/100)", "x_start": -314.159, "x_end": 314.159}
+        job_id = server.http.post("/v1/jobs", json={"robot": "blind", "curve": curve, "epsilon_um": 10}).json()["id"]
+        console.open(f"#/live/{job_id}")
+        wait_for(server.http, job_id, {"running"} | FINISHED)
+        expect(page.locator("#live-facts")).to_contain_text("estimated (no tracker)")
+        page.wait_for_function("() => window.piezod.views.live.plot.estimated?.length > 5")
+        assert page.evaluate("() => window.piezod.views.live.plot.measured") is None
+        expect(page.locator("#live-plot .legend")).to_contain_text("estimated (dead reckoning)")
+        assert wait_for(server.http, job_id, FINISHED)["state"] == "completed"
+        console.open(f"#/jobs/{job_id}")
+        expect(page.locator("#job-verdict")).to_contain_text("nothing measured the robot")
+        console.shot("no-tracker")
+        console.check()
+    finally:
+        page.context.close()
+        server.stop()
+
+
+def test_the_history_a_page_at_a_time_and_filtered(console: Console, server: Server) -> None:
+    before = server.http.get("/v1/jobs", params={"limit": 1}).json()["total"]
+    curve = {"kind": "function", "expr": "sin(x)", "x_start": 0.0, "x_end": 1.0}
+    ids = [server.http.post("/v1/jobs", json={"robot": "emulated", "curve": curve}).json()["id"] for _ in range(27)]
+    wait_for(server.http, ids[-1], FINISHED)
+    total = before + len(ids)
+    page = console.page
+    console.open("#/jobs")
+    expect(page.locator("#jobs-count")).to_have_text(f"1–25 of {total}")
+    expect(page.locator("#jobs-table tbody tr")).to_have_count(25)
+    expect(page.locator("#jobs-table tbody tr").first).to_have_attribute("data-job", str(ids[-1]))  # newest first
+    page.click("#jobs-next")
+    expect(page.locator("#jobs-count")).to_have_text(f"26–{min(50, total)} of {total}")
+    page.click("#jobs-prev")
+    expect(page.locator("#jobs-count")).to_have_text(f"1–25 of {total}")
+    page.select_option("#jobs-filter select[name=state]", "cancelled")
+    cancelled = server.http.get("/v1/jobs", params={"state": "cancelled"}).json()["total"]
+    expect(page.locator("#jobs-count")).to_have_text(f"{1 if cancelled else 0}–{min(25, cancelled)} of {cancelled}")
+    page.select_option("#jobs-filter select[name=state]", "")
+    page.locator(f"#jobs-table tr[data-job='{ids[-1]}']").click()
+    page.wait_for_url(re.compile(rf"#/jobs/{ids[-1]}$"))
+    expect(page.locator("#job-title")).to_have_text(f"Job #{ids[-1]}")
+    console.check()

@@ -104,7 +104,7 @@ def router(context: Context) -> APIRouter:
     async def trace(
         job_id: JobId,
         format: Literal["json", "csv"] = "json",
-        max_samples: Annotated[int | None, Query(ge=2, le=10**9, description="every k-th sample, and the last")] = None,
+        max_samples: Annotated[int | None, Query(ge=2, le=10**9, description="at most this many, evenly")] = None,
     ) -> StreamingResponse:
         """What the robot did: the positions its tracker measured while the job ran, with the verdict on them;
         without a tracker, the estimate (dead reckoning from the board's count), labelled as such.
