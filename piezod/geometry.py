@@ -22,6 +22,9 @@ FloatArray = NDArray[np.float64]
 COARSE_SAMPLES = 20_001
 #: the most points of each kind one answer may hold
 MAX_POINTS = 20_000
+#: a curve is sampled this many times more finely than it is drawn, then thinned to a point per pixel
+OVERSAMPLING = 8
+MAX_FINE_SAMPLES = 200_000
 
 
 @dataclass(frozen=True)
@@ -47,29 +50,46 @@ class Window:
 def curve_geometry(curve: Curve, epsilon_um: float, window: Window | None, max_points: int) -> dict[str, Any]:
     """The curve and its tube's sides g* and g** inside ``window`` (all of it for None), as runs of points.
 
-    A run is a stretch of the curve that stays in the window (grown by ε), sampled uniformly in the
-    curve's parameter with at most ``max_points`` points over all runs. The tube is the strip
-    between g* and g** plus a disc of radius ε at each end of the curve (``ends_um``).
+    A run is a stretch of the curve that stays in the window (grown by ε). It is sampled finely (at
+    least ``OVERSAMPLING`` times ``max_points`` over all runs, two per pixel of its length: a curve
+    that wiggles faster than the picture's points must not alias into another one) and thinned to a
+    point per pixel, with at most ``max_points`` points over all runs. The tube is the strip between
+    g* and g** plus a disc of radius ε at each end of the curve (``ends_um``). Plain data (lists): a
+    worker process's answer.
     """
     coarse_q = np.linspace(curve.q_start, curve.q_end, COARSE_SAMPLES)
+    x, y, *_ = curve.evaluate(coarse_q)
     if window is None:
         intervals = [(curve.q_start, curve.q_end)]
+        finite = np.isfinite(x) & np.isfinite(y)
+        extent = float(np.hypot(np.ptp(x[finite]), np.ptp(y[finite]))) if finite.any() else epsilon_um
     else:
-        x, y, *_ = curve.evaluate(coarse_q)
         intervals = _intervals_in(coarse_q, x, y, window.grown(epsilon_um))
         if len(intervals) > max_points // 8:  # a curve that crosses the window that often: one stretch over all
             intervals = [(intervals[0][0], intervals[-1][1])]
-    runs = []
+        extent = window.diagonal_um
     span = sum(b - a for a, b in intervals)
-    for q_a, q_b in intervals:
-        count = max(2, int(max_points * (q_b - q_a) / span)) if span > 0 else 2
-        runs.append(_run(curve, epsilon_um, np.linspace(q_a, q_b, count), window))
+    pixel_um = max(extent, epsilon_um) / max(max_points, 1)
+    # fine enough that what lies between two samples is within a pixel (where the curve winds more than its
+    # extent shows, more samples; at most MAX_FINE_SAMPLES)
+    finite = np.isfinite(x) & np.isfinite(y)
+    length_um = float(np.sum(np.hypot(np.diff(x[finite]), np.diff(y[finite])))) * span / (curve.q_end - curve.q_start)
+    fine = int(min(MAX_FINE_SAMPLES, max(OVERSAMPLING * max_points, 2 * length_um / pixel_um)))
+    sides = [
+        _sides(curve, epsilon_um, np.linspace(q_a, q_b, max(2, int(fine * (q_b - q_a) / span)) if span > 0 else 2))
+        for q_a, q_b in intervals
+    ]
+    kept = _fitted([centre for centre, _, _ in sides], pixel_um, max_points)
     start, end = curve.point_at(curve.q_start), curve.point_at(curve.q_end)
     return {
         "epsilon_um": epsilon_um,
         "ends_um": [[start[0], start[1]], [end[0], end[1]]],
-        "curve": runs,
-    }
+        "curve": [
+            {"centre_um": _rounded(centre[k], pixel_um).tolist(), "upper_um": _rounded(upper[k], pixel_um).tolist(),
+             "lower_um": _rounded(lower[k], pixel_um).tolist()}
+            for (centre, upper, lower), (k, _) in zip(sides, kept, strict=True)
+        ],
+    }  # fmt: skip
 
 
 def _intervals_in(q: FloatArray, x: FloatArray, y: FloatArray, window: Window) -> list[tuple[float, float]]:
@@ -88,7 +108,8 @@ def _runs_of(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), stops.tolist(), strict=True))
 
 
-def _run(curve: Curve, epsilon_um: float, q: FloatArray, window: Window | None) -> dict[str, list[list[float]]]:
+def _sides(curve: Curve, epsilon_um: float, q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The curve at ``q`` and the tube's sides beside it, (n, 2) each, where they can be drawn."""
     x, y, dx, dy, _, _ = curve.evaluate(q)
     w = np.hypot(dx, dy)
     w[w == 0] = 1.0  # a stopped curve is refused before it is planned; this only keeps a picture finite
@@ -96,31 +117,38 @@ def _run(curve: Curve, epsilon_um: float, q: FloatArray, window: Window | None) 
     centre = np.column_stack((x, y))
     upper, lower = centre + epsilon_um * normal, centre - epsilon_um * normal
     finite = np.all(np.isfinite(np.hstack((upper, lower))), axis=1)  # a picture skips what cannot be drawn
-    centre, upper, lower = centre[finite], upper[finite], lower[finite]
-    if window is not None:
-        extent = window.diagonal_um
-    else:
-        extent = float(np.hypot(*np.ptp(centre, axis=0))) if len(centre) else epsilon_um
-    resolution = min(extent, epsilon_um) / len(q)
-    return {
-        "centre_um": _rounded(centre, resolution),
-        "upper_um": _rounded(upper, resolution),
-        "lower_um": _rounded(lower, resolution),
-    }
+    return centre[finite], upper[finite], lower[finite]
+
+
+@dataclass(frozen=True)
+class LegRun:
+    """Connected legs as a picture shows them: from ``first_leg`` (1-based) on, their kept vertices."""
+
+    first_leg: int
+    points_um: FloatArray  # (k, 2): where the first leg starts, then the ends of legs
+    sectors: NDArray[np.int_]  # (k - 1,): the sector of the leg ending at each vertex after the first
+
+
+@dataclass(frozen=True)
+class DrawnLegs:
+    total: int  # legs in the plan
+    decimated: bool  # legs shorter than a pixel were merged
+    runs: list[LegRun]
 
 
 def legs_geometry(
     starts: FloatArray, ends: FloatArray, sectors: NDArray[np.int_], window: Window | None, max_points: int
-) -> dict[str, Any]:
+) -> DrawnLegs:
     """The legs that cross ``window`` (all of them for None), as runs of connected vertices.
 
-    Vertices closer to the one before than the window's diagonal / ``max_points`` (a pixel, at the
-    page's resolution) are dropped, so a run holds at most about ``max_points`` points over all runs;
-    a kept vertex's sector is the one of the leg that ends there (the last of the legs it stands for).
+    Vertices in the same pixel (the window's diagonal / ``max_points``, coarser where the path winds
+    more than its extent shows) as the one before are dropped: at most about ``max_points`` points
+    over all runs. A kept vertex's sector is the one of the leg that ends there (the last of those it
+    stands for). Arrays, for the API to write a chunk at a time.
     """
     n = len(sectors)
     if n == 0:
-        return {"legs_total": 0, "decimated": False, "legs": []}
+        return DrawnLegs(0, False, [])
     path = np.vstack((starts[:1], ends))
     if window is None:
         visible = np.ones(n, dtype=bool)
@@ -133,22 +161,23 @@ def legs_geometry(
         )  # fmt: skip
         extent = window.diagonal_um
     stretches = [np.arange(first, stop + 1) for first, stop in _runs_of(visible)]  # leg k: vertex k to k + 1
-    pixel_um = extent / max(max_points, 1)
-    while True:  # a path that winds more than its extent shows: coarser pixels until it fits
-        chosen = [vertices[_thinned(path[vertices], pixel_um)] for vertices in stretches]
-        if sum(len(c) for c in chosen) <= max(max_points, 2 * len(stretches)) or pixel_um <= 0:
-            break
+    kept = _fitted([path[vertices] for vertices in stretches], extent / max(max_points, 1), max_points)
+    runs = []
+    for vertices, (k, pixel_um) in zip(stretches, kept, strict=True):
+        chosen = vertices[k]
+        runs.append(LegRun(int(vertices[0]) + 1, _rounded(path[chosen], pixel_um), sectors[chosen[1:] - 1]))
+    decimated = any(len(k) < len(vertices) for vertices, (k, _) in zip(stretches, kept, strict=True))
+    return DrawnLegs(n, decimated, runs)
+
+
+def _fitted(lines: list[FloatArray], pixel_um: float, max_points: int) -> list[tuple[NDArray[np.int_], float]]:
+    """For each polyline, the indices of the points to draw at one point per pixel, and the pixel: coarser
+    pixels, doubling, until all of them together have at most ``max_points`` (and two per line)."""
+    while True:
+        chosen = [_thinned(line, pixel_um) for line in lines]
+        if sum(len(c) for c in chosen) <= max(max_points, 2 * len(lines)) or pixel_um <= 0:
+            return [(c, pixel_um) for c in chosen]
         pixel_um *= 2
-    runs = [
-        {
-            "first_leg": int(vertices[0]) + 1,
-            "points_um": _rounded(path[kept], pixel_um),
-            "sectors": sectors[kept[1:] - 1].tolist(),  # of the leg ending at each vertex after the first
-        }
-        for vertices, kept in zip(stretches, chosen, strict=True)
-    ]
-    decimated = any(len(kept) < len(vertices) for vertices, kept in zip(stretches, chosen, strict=True))
-    return {"legs_total": n, "decimated": decimated, "legs": runs}
 
 
 def _thinned(points: FloatArray, pixel_um: float) -> NDArray[np.int_]:
@@ -162,7 +191,7 @@ def _thinned(points: FloatArray, pixel_um: float) -> NDArray[np.int_]:
     return np.flatnonzero(keep)
 
 
-def _rounded(points: FloatArray, resolution_um: float) -> list[list[float]]:
-    """Points as JSON lists, to a tenth of the picture's resolution: half the digits of a float's, or less."""
+def _rounded(points: FloatArray, resolution_um: float) -> FloatArray:
+    """Points to a tenth of the picture's resolution: half the digits of a float's in JSON, or fewer."""
     decimals = int(np.clip(np.ceil(-np.log10(resolution_um / 10)), 0, 12)) if resolution_um > 0 else 12
-    return np.round(points, decimals).tolist()  # type: ignore[no-any-return]
+    return np.round(points, decimals)

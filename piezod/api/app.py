@@ -22,8 +22,11 @@ from piezod.daemon.daemon import Daemon
 from piezod.daemon.metrics import Metrics
 
 
-def create_app(daemon: Daemon, *, api_key: str | None = None, max_body_bytes: int = 2_000_000) -> FastAPI:
-    """The API for ``daemon`` (already started by the caller)."""
+def create_app(
+    daemon: Daemon, *, api_key: str | None = None, max_body_bytes: int = 2_000_000, estop_needs_key: bool = True
+) -> FastAPI:
+    """The API for ``daemon`` (already started by the caller); without ``estop_needs_key`` anyone may stop
+    the robots, with or without the key."""
     metrics = Metrics(daemon)
     # the docs' assets (Swagger UI, ReDoc) come from the package, not from a CDN: labs work offline
     app = FastAPIOffline(
@@ -49,7 +52,7 @@ def create_app(daemon: Daemon, *, api_key: str | None = None, max_body_bytes: in
 
     context = Context(
         daemon, daemon.manager, [Depends(require_key)], metrics, daemon.plotters, daemon.manager.pacer,
-        api_key_required=api_key is not None,
+        api_key_required=api_key is not None, estop_needs_key=estop_needs_key and api_key is not None,
     )  # fmt: skip
     for area in (jobs, geometry, robots, events, health, console):
         app.include_router(area.router(context))

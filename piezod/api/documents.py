@@ -17,10 +17,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from piezod.daemon.pacing import Pacer
+from piezod.geometry import DrawnLegs
 from piezod.planning.plan import Plan
 
 #: rows of a big array built in one step: about 3 ms of json.dumps for legs (2 000 took 11 ms)
 CHUNK = 500
+#: a picture's points encoded in one step (about 1 ms)
+CHUNK_POINTS = 2000
 
 
 async def json_with_array(
@@ -42,6 +45,26 @@ async def json_with_array(
             return (("," if start else "") + text).encode()
 
         yield await pacer.step(make)
+    yield b"]}"
+
+
+async def geometry_document(
+    pacer: Pacer, head: dict[str, Any], curve_members: bytes, legs: DrawnLegs | None
+) -> AsyncIterator[bytes]:
+    """GeometryOut as JSON: ``head``, the curve's members as a worker encoded them, and the legs, written
+    ``CHUNK_POINTS`` points at a time (20 000 of them in one piece held the loop for 250 ms)."""
+    opening = json.dumps(head, ensure_ascii=False, allow_nan=False)[:-1]
+    yield (opening + ",").encode() + curve_members + b',"legs":['
+    for k, run in enumerate(legs.runs if legs is not None else []):
+        yield f'{"," if k else ""}{{"first_leg":{run.first_leg},"points_um":['.encode()
+        for part in (run.points_um, run.sectors):
+            for start in range(0, len(part), CHUNK_POINTS):
+
+                def make(rows: NDArray[Any] = part[start : start + CHUNK_POINTS], first: bool = start == 0) -> bytes:
+                    return (("" if first else ",") + json.dumps(rows.tolist(), allow_nan=False)[1:-1]).encode()
+
+                yield await pacer.step(make)
+            yield b'],"sectors":[' if part is run.points_um else b"]}"
     yield b"]}"
 
 

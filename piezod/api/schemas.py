@@ -368,6 +368,7 @@ class HealthOut(BaseModel):
     status: Literal["ok", "degraded"]
     version: str
     api_key_required: bool = Field(description="changes (POST, DELETE) need the X-API-Key header")
+    estop_needs_key: bool = Field(description="POST /v1/estop needs it too (false: anyone may stop the robots)")
     database: str
     robots: dict[str, dict[str, Any]]
 

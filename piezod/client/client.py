@@ -234,6 +234,7 @@ class HealthOut(TypedDict):
     status: str
     version: str
     api_key_required: bool
+    estop_needs_key: bool
     database: str
     robots: dict[str, dict[str, Any]]
 

@@ -18,6 +18,7 @@ const listeners = new Set();
 
 export const api = {
   keyRequired: false,
+  estopNeedsKey: false, // the daemon may let anyone stop its robots ([daemon] estop_needs_key = false)
   version: "",
   get key() {
     return sessionStorage.getItem(KEY_STORAGE);
@@ -30,6 +31,9 @@ export const api = {
   /** May this page change anything now? (no key needed, or one entered) */
   canChange() {
     return !this.keyRequired || Boolean(this.key);
+  },
+  canEstop() {
+    return !this.estopNeedsKey || this.canChange();
   },
   onAccessChange(f) {
     listeners.add(f);

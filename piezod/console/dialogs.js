@@ -33,10 +33,10 @@ export function askForKey(why = "This daemon needs its API key for changes.") {
   });
 }
 
-/** Run a change; without the key it asks for it first. Errors go to `show(message)`. */
-export async function change(action, show) {
+/** Run a change (`estop`: a stop); without the key it asks for it first. Errors go to `show(message)`. */
+export async function change(action, show, { estop = false } = {}) {
   show("");
-  if (!api.canChange() && !(await askForKey())) {
+  if (!(estop ? api.canEstop() : api.canChange()) && !(await askForKey())) {
     show("Not sent: this needs the API key.");
     return null;
   }
@@ -57,10 +57,13 @@ export async function change(action, show) {
 export function updateAccess() {
   const can = api.canChange();
   for (const button of document.querySelectorAll("button.change")) {
-    button.disabled = !can || button.dataset.unavailable === "true";
-    button.title = can ? button.dataset.why || "" : "read-only: this needs the API key";
+    const allowed = button.classList.contains("stop") ? api.canEstop() : can;
+    button.disabled = !allowed || button.dataset.unavailable === "true";
+    button.title = allowed ? button.dataset.why || "" : "read-only: this needs the API key";
   }
   document.getElementById("read-only").hidden = can;
+  document.getElementById("read-only-what").textContent = api.canEstop()
+    ? "(submit, pause, cancel, resume; ESTOP works without it)" : "(submit, pause, cancel, ESTOP, resume)";
   const access = document.getElementById("access");
   if (!api.keyRequired) access.textContent = "no API key needed";
   else access.textContent = api.key ? "API key set (forget it)" : "read-only: enter the API key";
@@ -68,10 +71,11 @@ export function updateAccess() {
 
 /** Mark a change button as possible or not for a reason of its own (a job's state). */
 export function available(button, yes, why = "") {
+  const allowed = button.classList.contains("stop") ? api.canEstop() : api.canChange();
   button.dataset.unavailable = yes ? "false" : "true";
   button.dataset.why = yes ? "" : why;
-  button.disabled = !yes || !api.canChange();
-  button.title = !api.canChange() ? "read-only: this needs the API key" : button.dataset.why;
+  button.disabled = !yes || !allowed;
+  button.title = !allowed ? "read-only: this needs the API key" : button.dataset.why;
 }
 
 /**

@@ -126,6 +126,15 @@ export class JobView {
     this.job = null;
     this.plot.clear();
     this.error("");
+    document.getElementById("job-facts").replaceChildren();
+    document.getElementById("job-verdict").textContent = "";
+    document.querySelector("#job-events tbody").replaceChildren();
+    for (const b of ["pause", "resume", "cancel"]) available(document.getElementById(`job-${b}`), false, "no job");
+    if (Number.isNaN(id)) {
+      document.getElementById("job-title").textContent = "No such job";
+      this.error(`"${decodeURIComponent(location.hash.split("/")[2] || "")}" is not a job number: see Jobs.`);
+      return;
+    }
     document.getElementById("job-title").textContent = `Job #${id}`;
     document.getElementById("job-png").href = `/v1/jobs/${id}/plot.png`;
     document.getElementById("job-csv").href = `/v1/jobs/${id}/trace.csv`;
@@ -165,7 +174,9 @@ export class JobView {
       this.render();
       if (withPicture) await loadPicture(this.plot, job);
     } catch (err) {
-      if (id === this.jobId) this.error(err.detail || String(err));
+      if (id !== this.jobId) return;
+      if (err.status === 404) document.getElementById("job-title").textContent = `No job #${id}`;
+      this.error(err.detail || String(err));
     }
   }
 

@@ -78,6 +78,13 @@ export class LiveView {
   async show(id) {
     this.auto = id === null;
     this.fillPicker();
+    if (Number.isNaN(id)) {
+      this.jobId = null;
+      this.empty();
+      document.getElementById("live-title").textContent = "No such job";
+      this.error(`"${decodeURIComponent(location.hash.split("/")[2] || "")}" is not a job number: pick one above.`);
+      return;
+    }
     if (id !== null) {
       if (id !== this.jobId) await this.load(id);
       return;
@@ -111,6 +118,7 @@ export class LiveView {
     document.getElementById("live-empty").hidden = false;
     this.plot.clear();
     this.facts.replaceChildren();
+    for (const b of ["pause", "resume", "cancel"]) available(document.getElementById(`live-${b}`), false, "no job");
   }
 
   async fillPicker() {
@@ -136,6 +144,10 @@ export class LiveView {
     this.deviation = null;
     this.events = 0;
     this.plot.clear();
+    this.facts.replaceChildren();
+    this.bar.style.width = "0";
+    for (const b of ["pause", "resume", "cancel"]) available(document.getElementById(`live-${b}`), false, "loading");
+    document.getElementById("live-title").textContent = `Job #${id}`;
     document.getElementById("live-empty").hidden = true;
     document.getElementById("live-detail").href = `#/jobs/${id}`;
     this.error("");
@@ -150,7 +162,9 @@ export class LiveView {
       else this.worst = this.maxDeviation(this.picture.trace.samples);
       this.render();
     } catch (err) {
-      if (this.jobId === id) this.error(err.detail || String(err));
+      if (this.jobId !== id) return;
+      if (err.status === 404) document.getElementById("live-title").textContent = `No job #${id}`;
+      this.error(err.detail || String(err));
     }
   }
 

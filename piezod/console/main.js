@@ -36,12 +36,12 @@ function route() {
     a.classList.toggle("active", a.dataset.tab === (key === "job" ? "jobs" : key));
   }
   current = views[key];
-  current.show(id ? Number(id) : null);
+  current.show(id === null ? null : /^[1-9][0-9]{0,18}$/.test(id) ? Number(id) : NaN); // NaN: not a job number
 }
 
 async function estop() {
   const result = document.getElementById("estop-result");
-  if (!api.canChange() && !(await askForKey("ESTOP, like every change, needs this daemon's API key."))) {
+  if (!api.canEstop() && !(await askForKey("ESTOP, like every change, needs this daemon's API key."))) {
     result.hidden = false;
     result.textContent = "ESTOP not sent: it needs the API key.";
     return;
@@ -83,6 +83,7 @@ async function start() {
   try {
     const health = await api.get("/healthz");
     api.keyRequired = health.api_key_required;
+    api.estopNeedsKey = health.estop_needs_key;
     api.version = health.version;
     document.getElementById("version").textContent = health.version;
   } catch {

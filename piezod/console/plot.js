@@ -1,5 +1,5 @@
 // A job drawn to scale on a canvas: the curve, its ε-tube, the legs by sector, the robot's measured path,
-// its estimate, the re-plans. Pan and zoom (wheel, drag, double-click to fit), "follow the robot".
+// its estimate, the re-plans. Pan and zoom (wheel, drag, two fingers, double-click to fit), "follow the robot".
 //
 // Written here rather than taken from a charting library: what is drawn is geometry in one frame with
 // equal axes (a tube is only a tube at equal scales), and what is fetched depends on the zoom. The job's
@@ -14,8 +14,9 @@ export const SECTOR_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7
 const MEASURED = "#e69f00";
 const ESTIMATED = "#8e44ad";
 const MARGIN = { left: 62, right: 14, top: 14, bottom: 40 };
-const DETAIL_WHEN_COARSER_PX = 3;
-const PIXEL = 0.7; // points closer than this on screen to the one drawn before are not drawn // the overview's points further apart on screen than this: ask for detail
+const DETAIL_WHEN_COARSER_PX = 3; // the overview's points further apart on screen than this: ask for detail
+const DETAIL_EVERY_MS = 150; // at most this often (a zoom, a drag, the robot followed)
+const PIXEL = 0.7; // points closer than this on screen to the one drawn before are not drawn
 
 export class PathPlot {
   /**
@@ -475,9 +476,11 @@ export class PathPlot {
   // --- detail at the zoom level ---------------------------------------------------------------------
 
   _considerDetail() {
-    if (!this.fetchDetail || !this.geometry) return;
-    clearTimeout(this._detailTimer);
-    this._detailTimer = setTimeout(() => this._askDetail(), 120);
+    if (!this.fetchDetail || !this.geometry || this._detailTimer !== null) return; // asked already, soon
+    this._detailTimer = setTimeout(() => {
+      this._detailTimer = null;
+      this._askDetail(); // for the view as it is by then
+    }, DETAIL_EVERY_MS);
   }
 
   async _askDetail() {
@@ -529,25 +532,56 @@ export class PathPlot {
       this._considerDetail();
     }, { passive: false });
     let drag = null;
+    const pointers = new Map(); // pointer id → where it is: two of them pinch (a phone's zoom)
+    let pinch = null;
+    const local = (e) => {
+      const rect = c.getBoundingClientRect();
+      return [e.clientX - rect.left, e.clientY - rect.top];
+    };
     c.addEventListener("pointerdown", (e) => {
-      drag = { x: e.clientX, y: e.clientY, cx: this.view.cx, cy: this.view.cy };
-      c.setPointerCapture(e.pointerId);
+      pointers.set(e.pointerId, local(e));
+      try {
+        c.setPointerCapture(e.pointerId); // a drag that leaves the canvas goes on
+      } catch {
+        // a pointer the browser no longer knows: the drag ends when it leaves
+      }
       c.classList.add("dragging");
+      if (pointers.size === 2) {
+        const [a, b] = [...pointers.values()];
+        pinch = { distance: Math.hypot(a[0] - b[0], a[1] - b[1]), scale: this.view.scale };
+        drag = null;
+      } else {
+        drag = { x: e.clientX, y: e.clientY, cx: this.view.cx, cy: this.view.cy };
+      }
     });
     c.addEventListener("pointermove", (e) => {
-      const rect = c.getBoundingClientRect();
-      const [wx, wy] = this.toWorld(e.clientX - rect.left, e.clientY - rect.top);
-      this.readout.textContent = `x ${number(wx, 5)} µm, y ${number(wy, 5)} µm${this._legNear(e.clientX - rect.left, e.clientY - rect.top)}`;
+      const [sx, sy] = local(e);
+      const [wx, wy] = this.toWorld(sx, sy);
+      this.readout.textContent = `x ${number(wx, 5)} µm, y ${number(wy, 5)} µm${this._legNear(sx, sy)}`;
+      if (pointers.has(e.pointerId)) pointers.set(e.pointerId, [sx, sy]);
+      if (pinch && pointers.size === 2) {
+        const [a, b] = [...pointers.values()];
+        const middle = [(a[0] + b[0]) / 2, (a[1] + b[1]) / 2];
+        const [mx, my] = this.toWorld(...middle);
+        this.view.scale = pinch.scale * Math.hypot(a[0] - b[0], a[1] - b[1]) / Math.max(pinch.distance, 1);
+        const [nx, ny] = this.toWorld(...middle); // the point between the fingers stays where it is
+        this.view.cx += mx - nx;
+        this.view.cy += my - ny;
+        this.requestDraw();
+        return;
+      }
       if (!drag) return;
       if (this.follow) this.setFollow(false);
       this.view.cx = drag.cx - (e.clientX - drag.x) / this.view.scale;
       this.view.cy = drag.cy + (e.clientY - drag.y) / this.view.scale;
       this.requestDraw();
     });
-    const end = () => {
-      if (drag) this._considerDetail();
+    const end = (e) => {
+      pointers.delete(e.pointerId);
+      if (drag || pinch) this._considerDetail();
       drag = null;
-      c.classList.remove("dragging");
+      if (pointers.size < 2) pinch = null;
+      if (!pointers.size) c.classList.remove("dragging");
     };
     c.addEventListener("pointerup", end);
     c.addEventListener("pointercancel", end);

@@ -36,7 +36,11 @@ export class RobotsView {
       }
       this.fill(card, robot);
     }
-    this.cards.replaceChildren(...robots.map((r) => this.built.get(r.name).root));
+    const wanted = robots.map((r) => this.built.get(r.name).root);
+    const shown = [...this.cards.children];
+    if (wanted.length !== shown.length || wanted.some((card, i) => card !== shown[i])) {
+      this.cards.replaceChildren(...wanted); // only when robots come or go: a focused button stays focused
+    }
   }
 
   build(name) {
@@ -47,7 +51,7 @@ export class RobotsView {
       clear: el("button", { type: "button", class: "change" }, "Clear fault"),
       resume: el("button", { type: "button", class: "change primary" }, "Resume queue"),
       hold: el("button", { type: "button", class: "change" }, "Hold queue"),
-      stop: el("button", { type: "button", class: "change danger" }, `ESTOP ${name} only`),
+      stop: el("button", { type: "button", class: "change stop danger" }, `ESTOP ${name} only`),
     };
     card.root = el("article", { class: "card", "data-robot": name },
       el("h2", {}, card.title, card.badges), card.facts,
@@ -62,7 +66,7 @@ export class RobotsView {
       say("Held: the job running now goes on, nothing more starts.");
     }, say));
     card.stop.addEventListener("click", () => change(
-      () => api.post(`/v1/estop?robot=${encodeURIComponent(name)}`), say));
+      () => api.post(`/v1/estop?robot=${encodeURIComponent(name)}`), say, { estop: true }));
     return card;
   }
 

@@ -190,9 +190,14 @@ export class SubmitView {
   }
 
   async submit() {
+    if (this.submitting) return; // a double click submits once
     const body = this.readForm();
     if (!body) return;
     const status = document.getElementById("submit-state");
+    const button = document.getElementById("submit-go");
+    this.submitting = true;
+    button.disabled = true;
+    status.textContent = "submitting…";
     await change(async () => {
       try {
         const job = await api.post("/v1/jobs", body);
@@ -201,7 +206,10 @@ export class SubmitView {
         location.hash = `#/live/${job.id}`;
       } catch (err) {
         this.showError(err.field, err.detail);
+        status.textContent = "Not submitted: see the form.";
       }
     }, (text) => { if (text) this.showError(null, text); });
+    this.submitting = false;
+    button.disabled = !api.canChange();
   }
 }

@@ -242,6 +242,11 @@ class DaemonSettings(_Strict):
         default=None, description="file holding the API key (default: $CREDENTIALS_DIRECTORY/api-key if present)"
     )
     api_key: str | None = Field(default=None, min_length=16, description="the key itself (prefer api_key_file)")
+    estop_needs_key: bool = Field(
+        default=True,
+        description="false: anyone who can reach the API may stop the robots (POST /v1/estop); every other change "
+        "still needs the key",
+    )
     max_body_bytes: int = Field(default=2_000_000, ge=1024, description="largest request body accepted")
     max_plan_legs: int = Field(default=200_000, ge=1, description="a plan needing more legs is refused")
     stall_warning_ms: float = Field(

@@ -99,7 +99,10 @@ async def serve(
         if not await _unless_stopped(daemon.start(), stop_requested):
             log.info("piezod: stopped while starting")
             return
-        app = create_app(daemon, api_key=api_key, max_body_bytes=config.daemon.max_body_bytes)
+        app = create_app(
+            daemon, api_key=api_key, max_body_bytes=config.daemon.max_body_bytes,
+            estop_needs_key=config.daemon.estop_needs_key,
+        )  # fmt: skip
         await _warm_up(app)
         server = _Server(
             uvicorn.Config(

@@ -6,6 +6,7 @@ return plain, picklable data and touch nothing else.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from typing import Any
@@ -71,13 +72,20 @@ def _sampled(request: JobRequest) -> tuple[Curve, CurveSamples]:
     except CurveError as err:
         err.field = f"curve.{err.field}" if err.field else "curve"
         raise
+    except PlanningError as err:  # sampling's own limit: more samples at this ε than it takes
+        raise ParameterError(str(err), field="epsilon_um") from err
 
 
-def request_geometry(request: JobRequest, window: Window | None, max_points: int, *, accepted: bool) -> dict[str, Any]:
-    """A request's curve and tube for a picture (``piezod.geometry``), for a worker process (the curve itself does
-    not pickle). An ``accepted`` job's curve was checked when it was submitted; any other gets those checks first."""
+def request_geometry(request: JobRequest | str, window: Window | None, max_points: int, *, accepted: bool) -> bytes:
+    """A request's curve and tube for a picture (``piezod.geometry``) as JSON: the members of its object, without
+    the braces. For a worker process: the request may come as the JSON it was stored as (a polyline's may be
+    megabytes: parsed here, not on the daemon's loop), and what the picture needs goes back encoded.
+    An ``accepted`` job's curve was checked when it was submitted; any other gets those checks first."""
+    if isinstance(request, str):
+        request = JobRequest.model_validate_json(request)
     curve = request.build_curve() if accepted else _sampled(request)[0]
-    return curve_geometry(curve, request.epsilon_um, window, max_points)
+    drawn = curve_geometry(curve, request.epsilon_um, window, max_points)
+    return json.dumps(drawn, ensure_ascii=False, allow_nan=False)[1:-1].encode()
 
 
 def start_of(request: JobRequest, here_um: tuple[float, float] | None) -> str | tuple[float, float]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import re
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -63,8 +64,8 @@ async def test_a_jobs_geometry_is_its_curve_tube_and_legs(api: httpx.AsyncClient
     assert drawn["sector_angles_deg"] == plan["sector_angles_deg"]
     (run,) = drawn["curve"]
     centre = np.array(run["centre_um"])
-    assert len(centre) == 3000
-    np.testing.assert_allclose(centre[:, 1], 10 * np.sin(centre[:, 0] / 10), atol=1e-3)
+    assert 1000 < len(centre) <= 3000  # a point per pixel
+    np.testing.assert_allclose(centre[:, 1], 10 * np.sin(centre[:, 0] / 10), atol=0.01)  # to a tenth of a pixel
     np.testing.assert_allclose(drawn["ends_um"], [[-31.4, 10 * np.sin(-3.14)], [31.4, 10 * np.sin(3.14)]], atol=1e-9)
 
 
@@ -112,7 +113,7 @@ async def test_a_requests_geometry_is_its_preview_background(api: httpx.AsyncCli
     body = {"robot": "stage", "curve": SINE, "epsilon_um": 0.5}
     drawn = (await api.post("/v1/geometry", json=body, params={"max_points": 200})).json()
     assert drawn["legs"] == [] and drawn["legs_total"] is None
-    assert len(drawn["curve"][0]["upper_um"]) == 200
+    assert 100 < len(drawn["curve"][0]["upper_um"]) <= 200
     bad = await api.post("/v1/geometry", json={**body, "curve": {**SINE, "expr": "sin(x"}})
     assert bad.status_code == 422 and bad.json()["field"] == "curve.expr", bad.text
     calibration = await api.post("/v1/geometry", json={"robot": "stage", "calibration": {}})
@@ -182,10 +183,58 @@ async def test_health_says_whether_changes_need_the_key(tmp_path: Path) -> None:
         daemon, client = await started(tmp_path / str(required), api_key=key)
         async with client:
             health = (await client.get("/healthz")).json()
-            assert health["api_key_required"] is required
+            assert health["api_key_required"] is required and health["estop_needs_key"] is required
             robot = (await client.get("/v1/robots/stage")).json()
             assert robot["fault_names"] == [] and robot["faults"] == 0
         await daemon.close()
+
+
+async def test_a_daemon_may_let_anyone_stop_its_robots(tmp_path: Path) -> None:
+    robot = {"name": "stage", "emulated": True}
+    daemon = Daemon(parse_config({"daemon": {"state_dir": str(tmp_path)}, "robot": [robot]}))
+    await daemon.start()
+    app = create_app(daemon, api_key=KEY, estop_needs_key=False)
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://piezod") as anyone:
+        assert (await anyone.get("/healthz")).json()["estop_needs_key"] is False
+        stopped = await anyone.post("/v1/estop")
+        assert stopped.status_code == 200 and stopped.json()["estopped"] == ["stage"]
+        assert (await anyone.post("/v1/robots/stage/clear-fault")).status_code == 401  # nothing else opens
+        body = {"robot": "stage", "curve": SINE}
+        assert (await anyone.post("/v1/jobs", json=body)).status_code == 401
+    await daemon.close()
+
+
+async def test_a_big_picture_never_holds_the_loop(tmp_path: Path) -> None:
+    """20 000 points of a 29 000-leg plan: encoded a chunk at a time (in one piece: 250 ms on the loop,
+    enough for a closed loop's tracker watchdog to hold its job)."""
+    daemon, api = await started(tmp_path)
+    async with api:
+        body = {"robot": "stage", "curve": {**SINE, "expr": "sin(x)", "x_start": -400.0, "x_end": 400.0},
+                "epsilon_um": 0.02}  # fmt: skip
+        job = (await api.post("/v1/jobs", json=body)).json()
+        async with asyncio.timeout(120):
+            while (await api.get(f"/v1/jobs/{job['id']}")).json()["state"] != "running":
+                await asyncio.sleep(0.05)
+        await api.post(f"/v1/jobs/{job['id']}/cancel")
+        gaps_s: list[float] = []  # the loop thread's CPU time between two ticks of a 1 ms ticker
+
+        async def tick() -> None:
+            last_s = time.thread_time()
+            while True:
+                await asyncio.sleep(0.001)
+                now_s = time.thread_time()
+                gaps_s.append(now_s - last_s)
+                last_s = now_s
+
+        ticker = asyncio.create_task(tick())
+        answers = [await api.get(f"/v1/jobs/{job['id']}/geometry", params={"max_points": 20000}) for _ in range(3)]
+        ticker.cancel()
+    await daemon.close()
+    assert [a.status_code for a in answers] == [200, 200, 200]
+    sizes, drawn = [len(a.content) for a in answers], answers[-1].json()  # read here: the test's own work
+    assert drawn["decimated"] and drawn["legs_total"] > 20_000 and sizes[0] > 1_000_000
+    assert sum(len(r["points_um"]) for r in drawn["legs"]) <= 20_000
+    assert max(gaps_s) < 0.025, f"the loop was held for {max(gaps_s) * 1e3:.1f} ms of CPU"  # here: 3-6 ms
 
 
 async def test_a_faulted_board_names_its_faults(tmp_path: Path) -> None:

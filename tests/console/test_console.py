@@ -374,6 +374,9 @@ def test_a_robot_without_a_tracker_is_drawn_by_its_estimate_and_says_so(
         assert wait_for(server.http, job_id, FINISHED)["state"] == "completed"
         console.open(f"#/jobs/{job_id}")
         expect(page.locator("#job-verdict")).to_contain_text("nothing measured the robot")
+        page.wait_for_function("() => { const p = window.piezod.views.job.plot; "
+                               "return p.geometry !== null && p.estimated?.length > 5 && p.measured === null; }")
+        page.wait_for_timeout(200)
         console.shot("no-tracker")
         console.check()
     finally:
@@ -403,4 +406,103 @@ def test_the_history_a_page_at_a_time_and_filtered(console: Console, server: Ser
     page.locator(f"#jobs-table tr[data-job='{ids[-1]}']").click()
     page.wait_for_url(re.compile(rf"#/jobs/{ids[-1]}$"))
     expect(page.locator("#job-title")).to_have_text(f"Job #{ids[-1]}")
+    console.check()
+
+
+def test_two_fingers_zoom_a_plot_on_a_phone(browser: Browser, server: Server, screens: Path) -> None:
+    job_id = sine_job(server.http)
+    wait_for(server.http, job_id, FINISHED)
+    console = console_page(browser, server.url, screens, PHONE)
+    try:
+        console.open(f"#/jobs/{job_id}")
+        page = console.page
+        page.wait_for_function("() => window.piezod.views.job.plot.geometry !== null")
+        zoomed = page.evaluate("""() => {
+            const plot = window.piezod.views.job.plot, canvas = plot.canvas, box = canvas.getBoundingClientRect();
+            const before = plot.view.scale, x = box.left + box.width / 2, y = box.top + box.height / 2;
+            const touch = (type, id, dx) => canvas.dispatchEvent(new PointerEvent(type, {
+                pointerId: id, pointerType: "touch", clientX: x + dx, clientY: y, bubbles: true}));
+            touch("pointerdown", 1, -20); touch("pointerdown", 2, 20);
+            touch("pointermove", 1, -60); touch("pointermove", 2, 60);  // fingers three times as far apart
+            touch("pointerup", 1, -60); touch("pointerup", 2, 60);
+            return plot.view.scale / before;
+        }""")
+        assert zoomed == pytest.approx(3.0, rel=0.01)
+        console.check()
+    finally:
+        console.page.context.close()
+
+
+def test_where_anyone_may_stop_the_robots_estop_is_one_click_without_the_key(
+    browser: Browser, tmp_path: Path, screens: Path
+) -> None:
+    config = tmp_path / "piezod.toml"
+    config.write_text(f'[daemon]\napi_key = "{KEY}"\nestop_needs_key = false\n', encoding="utf-8")
+    server = Server(config, tmp_path / "state", KEY)
+    console = console_page(browser, server.url, screens)
+    page = console.page
+    try:
+        console.open("#/robots")
+        expect(page.locator("#read-only")).to_contain_text("ESTOP works without it")
+        card = page.locator("article.card[data-robot=emulated]")
+        expect(card.locator("button", has_text="ESTOP emulated only")).to_be_enabled()
+        expect(card.locator("button", has_text="Hold queue")).to_be_disabled()
+        page.click("#estop")
+        expect(page.locator("#estop-result")).to_contain_text("ESTOP sent to emulated")
+        assert not page.locator("#key-dialog").is_visible()
+        assert server.http.get("/v1/robots/emulated").json()["estopped"]
+        console.check()
+    finally:
+        page.context.close()
+        server.stop()
+
+
+def test_follow_the_robot_keeps_it_in_the_middle_until_the_view_is_dragged(console: Console, server: Server) -> None:
+    job_id = sine_job(server.http, half_periods=40)
+    page = console.page
+    console.open(f"#/live/{job_id}")
+    wait_for(server.http, job_id, {"running"})
+    page.wait_for_function("() => window.piezod.views.live.plot.robot !== null")
+    page.check("#live-follow")
+    page.wait_for_timeout(1500)
+    offsets = page.evaluate("""() => {
+        const p = window.piezod.views.live.plot;
+        return [p.view.cx - p.robot[0], p.view.cy - p.robot[1], 1 / p.view.scale];
+    }""")
+    assert abs(offsets[0]) < 1e-9 and abs(offsets[1]) < 1e-9, offsets  # centred on the robot, as it moves
+    box = page.locator("#live-plot canvas").bounding_box()
+    assert box is not None
+    page.mouse.move(box["x"] + 200, box["y"] + 200)
+    page.mouse.down()
+    page.mouse.move(box["x"] + 260, box["y"] + 230)
+    page.mouse.up()
+    expect(page.locator("#live-follow")).not_to_be_checked()  # a person looks elsewhere: the view stays there
+    server.http.post(f"/v1/jobs/{job_id}/cancel")
+    console.check()
+
+
+@pytest.mark.parametrize("view", ["#/jobs/abc", "#/jobs/999999", "#/live/abc", "#/live/999999", "#/nonsense"])
+def test_what_is_not_a_job_says_so(console: Console, view: str) -> None:
+    page = console.page
+    console.open(view)
+    if view == "#/nonsense":  # an unknown view is the robots'
+        expect(page.locator("#view-robots")).to_be_visible()
+    else:
+        where = "job" if view.startswith("#/jobs") else "live"
+        expect(page.locator(f"#{where}-error")).to_contain_text("abc" if view.endswith("abc") else "999999")
+        title = "No such job" if view.endswith("abc") else "No job #999999"
+        expect(page.locator(f"#{where}-title")).to_have_text(title)
+        expect(page.locator(f"#{where}-cancel")).to_be_disabled()
+    console.check()
+
+
+def test_a_double_click_on_submit_submits_once(console: Console, server: Server) -> None:
+    before = server.http.get("/v1/jobs", params={"limit": 1}).json()["total"]
+    page = console.page
+    console.open("#/submit")
+    expect(page.locator("#submit-state")).to_contain_text("Preview:")
+    page.evaluate("() => { const b = document.getElementById('submit-go'); b.click(); b.click(); b.click(); }")
+    page.wait_for_url(re.compile(r"#/live/\d+$"))
+    page.wait_for_timeout(500)
+    assert server.http.get("/v1/jobs", params={"limit": 1}).json()["total"] == before + 1
     console.check()

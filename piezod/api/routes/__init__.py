@@ -30,6 +30,7 @@ class Context:
     plotters: ChildPool
     pacer: Pacer  # one step of heavy work on the loop at a time (the manager's)
     api_key_required: bool = False
+    estop_needs_key: bool = False  # the key is required, and ESTOP is not open to everyone
 
 
 def client_of(http: Request) -> str:

@@ -48,7 +48,7 @@ def router(context: Context) -> APIRouter:
     routes = APIRouter(tags=["console"])
     index = assets_dir() / "index.html"
 
-    @routes.get("/", response_class=FileResponse, include_in_schema=False)
+    @routes.api_route("/", methods=["GET", "HEAD"], response_class=FileResponse, include_in_schema=False)
     async def page() -> Response:
         """The console's page (robots, the live job, jobs, submit)."""
         return FileResponse(index, media_type="text/html", headers={**HEADERS, "Cache-Control": "no-cache"})

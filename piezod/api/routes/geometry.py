@@ -1,16 +1,19 @@
 """What pictures are drawn from: a job's curve, tube and legs inside a window, decimated to the page's pixels.
 
-The curve is built and sampled in a worker process (an expression's work is never the loop's);
-the legs are cut from the plan's arrays in a thread.
+The curve is built, sampled and encoded in a worker process (an expression's work, and a polyline's
+request, are never the loop's); the legs are cut from the plan's arrays in a thread and written a
+chunk at a time through the pacer, so that no answer holds the loop however many points it has.
 """
 
 from __future__ import annotations
 
 import asyncio
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi.responses import StreamingResponse
 
+from piezod.api.documents import geometry_document
 from piezod.api.routes import Context, client_of
 from piezod.api.routes.jobs import JobId
 from piezod.api.schemas import GeometryOut
@@ -21,6 +24,7 @@ from piezod.jobs.prepare import request_geometry
 
 #: a picture's points of each kind unless it asks (a wide screen's pixels)
 DEFAULT_POINTS = 4000
+JSON = "application/json"
 Coordinate = Annotated[float | None, Query(ge=-1e9, le=1e9, description="µm; give all four or none")]
 MaxPoints = Annotated[int, Query(ge=2, le=MAX_POINTS, description="at most this many points of each kind")]
 
@@ -44,28 +48,34 @@ InWindow = Annotated[Window | None, Depends(window_of)]
 
 
 def router(context: Context) -> APIRouter:
-    manager = context.manager
+    manager, pacer = context.manager, context.pacer
     routes = APIRouter(tags=["jobs"])
 
     @routes.get("/v1/jobs/{job_id}/geometry", response_model=GeometryOut)
     async def job_geometry(
         job_id: JobId, http: Request, window: InWindow, max_points: MaxPoints = DEFAULT_POINTS
-    ) -> Any:
+    ) -> StreamingResponse:
         """The job's curve, its ε-tube and its planned legs inside a window (all of them without one), with at
         most ``max_points`` points of each kind: what a picture of it shows at that zoom."""
-        job = manager.get(job_id)
-        if job.request.curve is None:
+        job = await asyncio.to_thread(manager.get, job_id)  # a finished job is read from the disk
+        if job.brief.curve_kind == "calibration":
             raise HTTPException(409, f"job {job_id} is a calibration: it has no curve")
-        drawn = await manager.compute(
-            "drawing", client_of(http), request_geometry, job.request, window, max_points, accepted=True
-        )
+        if job.request_json is None:
+            raise HTTPException(503, f"job {job_id} was read without its request: try again")
+        curve = await manager.compute(
+            "drawing", client_of(http), request_geometry, job.request_json, window, max_points, accepted=True
+        )  # the request is parsed in the worker: a polyline's may be megabytes
         plan = await asyncio.to_thread(manager.plan_of, job_id)
-        legs: dict[str, Any] = {"legs_total": None, "decimated": False, "legs": []}
-        angles = None
+        legs, angles = None, None
         if plan is not None:
             legs = await asyncio.to_thread(legs_geometry, plan.starts, plan.ends, plan.sectors, window, max_points)
             angles = list(plan.settings.sector_angles_deg())
-        return {"window_um": window.as_list() if window else None, **drawn, **legs, "sector_angles_deg": angles}
+        head = {
+            "window_um": window.as_list() if window else None, "sector_angles_deg": angles,
+            "legs_total": legs.total if legs is not None else None,
+            "decimated": legs.decimated if legs is not None else False,
+        }  # fmt: skip
+        return StreamingResponse(geometry_document(pacer, head, curve, legs), media_type=JSON)
 
     @routes.post("/v1/geometry", response_model=GeometryOut, dependencies=list(context.changes))
     async def preview_geometry(
@@ -73,14 +83,15 @@ def router(context: Context) -> APIRouter:
         http: Request,
         window: InWindow,
         max_points: MaxPoints = DEFAULT_POINTS,
-    ) -> Any:
+    ) -> StreamingResponse:
         """A request's curve and its ε-tube, before it is a job (legs: POST /v1/plan): a preview's background."""
         if request.curve is None:
             raise InputError("a calibration request has no curve to draw", field="curve")
-        drawn = await manager.compute(
+        curve = await manager.compute(
             "drawing", client_of(http), request_geometry, request, window, max_points, accepted=False
         )
-        empty: dict[str, Any] = {"legs_total": None, "decimated": False, "legs": [], "sector_angles_deg": None}
-        return {"window_um": window.as_list() if window else None, **drawn, **empty}
+        head = {"window_um": window.as_list() if window else None, "sector_angles_deg": None, "legs_total": None,
+                "decimated": False}  # fmt: skip
+        return StreamingResponse(geometry_document(pacer, head, curve, None), media_type=JSON)
 
     return routes

@@ -24,7 +24,8 @@ def router(context: Context) -> APIRouter:
             for r in robots.values()
         )
         return HealthOut(status="ok" if healthy else "degraded", version=__version__, database=database, robots=robots,
-                         api_key_required=context.api_key_required)  # fmt: skip
+                         api_key_required=context.api_key_required,
+                         estop_needs_key=context.estop_needs_key)  # fmt: skip
 
     @routes.get("/metrics", response_class=Response)
     async def prometheus() -> Response:

@@ -18,7 +18,9 @@ def router(context: Context) -> APIRouter:
     manager = context.manager
     routes = APIRouter(tags=["robots"])
 
-    @routes.post("/v1/estop", response_model=EstopOut, dependencies=list(context.changes))
+    @routes.post(
+        "/v1/estop", response_model=EstopOut, dependencies=list(context.changes if context.estop_needs_key else ())
+    )
     async def estop(robot: str | None = None) -> EstopOut:
         """Emergency stop of every robot, or of ``?robot=NAME``: sent at once, ahead of everything.
 
