@@ -52,7 +52,7 @@ async def geometry_document(
     pacer: Pacer, head: dict[str, Any], curve_members: bytes, legs: DrawnLegs | None
 ) -> AsyncIterator[bytes]:
     """GeometryOut as JSON: ``head``, the curve's members as a worker encoded them, and the legs, written
-    ``CHUNK_POINTS`` points at a time (20 000 of them in one piece held the loop for 250 ms)."""
+    ``CHUNK_POINTS`` points at a time (20 000 of them, through the response model, held the loop 118 ms)."""
     opening = json.dumps(head, ensure_ascii=False, allow_nan=False)[:-1]
     yield (opening + ",").encode() + curve_members + b',"legs":['
     for k, run in enumerate(legs.runs if legs is not None else []):
