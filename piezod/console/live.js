@@ -172,7 +172,7 @@ export class LiveView {
   maxDeviation(samples) {
     const curve = this.picture?.geometry?.curve;
     if (!curve || !samples.length || this.picture.trace.source === "estimate") return null;
-    const step = Math.max(1, Math.floor(samples.length / 500));
+    const step = Math.max(1, Math.floor(samples.length / 200)); // each is measured against every drawn point
     let worst = 0;
     for (let i = 0; i < samples.length; i += step) {
       worst = Math.max(worst, distanceToPolylines(curve.map((r) => r.centre_um), samples[i][1], samples[i][2]));

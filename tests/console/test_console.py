@@ -329,12 +329,18 @@ def test_the_page_says_when_the_daemon_is_gone_and_catches_up_when_it_is_back(
         server.stop()
 
 
-def test_pause_resume_and_cancel_from_the_live_view(console: Console, server: Server) -> None:
+def watching_a_long_job(console: Console, server: Server) -> int:
+    """A job of minutes, running, on the live view: its id."""
     job_id = sine_job(server.http, half_periods=40)
-    page = console.page
     console.open(f"#/live/{job_id}")
     wait_for(server.http, job_id, {"running"})
-    expect(page.locator("#live-facts")).to_contain_text("running")
+    expect(console.page.locator("#live-facts")).to_contain_text("running")
+    return job_id
+
+
+def test_pause_resume_and_cancel_from_the_live_view(console: Console, server: Server) -> None:
+    job_id = watching_a_long_job(console, server)
+    page = console.page
     page.click("#live-pause")
     assert wait_for(server.http, job_id, {"paused"} | FINISHED, 5)["state"] == "paused"
     expect(page.locator("#live-resume")).to_be_enabled()
@@ -374,8 +380,10 @@ def test_a_robot_without_a_tracker_is_drawn_by_its_estimate_and_says_so(
         assert wait_for(server.http, job_id, FINISHED)["state"] == "completed"
         console.open(f"#/jobs/{job_id}")
         expect(page.locator("#job-verdict")).to_contain_text("nothing measured the robot")
-        page.wait_for_function("() => { const p = window.piezod.views.job.plot; "
-                               "return p.geometry !== null && p.estimated?.length > 5 && p.measured === null; }")
+        page.wait_for_function(
+            "() => { const p = window.piezod.views.job.plot; "
+            "return p.geometry !== null && p.estimated?.length > 5 && p.measured === null; }"
+        )
         page.wait_for_timeout(200)
         console.shot("no-tracker")
         console.check()
@@ -458,10 +466,8 @@ def test_where_anyone_may_stop_the_robots_estop_is_one_click_without_the_key(
 
 
 def test_follow_the_robot_keeps_it_in_the_middle_until_the_view_is_dragged(console: Console, server: Server) -> None:
-    job_id = sine_job(server.http, half_periods=40)
+    job_id = watching_a_long_job(console, server)
     page = console.page
-    console.open(f"#/live/{job_id}")
-    wait_for(server.http, job_id, {"running"})
     page.wait_for_function("() => window.piezod.views.live.plot.robot !== null")
     page.check("#live-follow")
     page.wait_for_timeout(1500)
