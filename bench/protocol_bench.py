@@ -13,13 +13,13 @@ import argparse
 import random
 import time
 
-from firmware_protocol import MESSAGE_CLASSES, Message, SerialDecoder, decode_can, encode_can, encode_serial
+from firmware_protocol import MESSAGE_CLASSES, Message, Segment, SerialDecoder, decode_can, encode_can, encode_serial
 from firmware_protocol.capacity import capacity_table
 
 
 def sample_messages(count: int, only_segments: bool) -> list[Message]:
     rng = random.Random(1)
-    classes = [c for c in MESSAGE_CLASSES if c.TYPE.name == "SEGMENT"] if only_segments else list(MESSAGE_CLASSES)
+    classes = [c for c in MESSAGE_CLASSES if c is Segment] if only_segments else list(MESSAGE_CLASSES)
     out = []
     for _ in range(count):
         cls = rng.choice(classes)

@@ -25,7 +25,10 @@ from firmware_protocol.messages import (
     Faults,
     Field,
     Message,
+    MessageType,
     NackReason,
+    PairFrequency,
+    PairSegment,
     Segment,
 )
 from firmware_protocol.serial_framing import encode_serial
@@ -51,14 +54,25 @@ def _valid_raws(spec: Field) -> list[int]:
 
 TYPICAL: dict[type[Message], dict[str, Any]] = {
     Segment: {"seq": 1, "sector": 3, "amplitude_v": 40.0, "frequency_hz": 25_000, "duration_us": 2_500},
+    PairSegment: {"seq": 2, "sector": 3, "amplitude_v": 40.0, "next_amplitude_v": 20.0, "duration_us": 2_500},
+    PairFrequency: {"command": 5, "frequency_hz": 25_000},
 }
+
+
+def in_version_order() -> list[type[Message]]:
+    """The messages of 1.0 in type order, then each minor version's additions.
+
+    The vectors are drawn in this order from one seeded generator, so a new version appends its
+    vectors and leaves those of the older messages exactly as they were.
+    """
+    return sorted(MESSAGE_CLASSES, key=lambda cls: cls.SINCE)
 
 
 def vectors() -> list[dict[str, Any]]:
     """Several vectors per message: all fields at their minimum, at their maximum, and mixed values."""
     rng = random.Random(20261212)
     out = []
-    for cls in MESSAGE_CLASSES:
+    for cls in in_version_order():
         nodes = [0, MAX_BOARD_NODE, 7]
         if cls.DIRECTION is Direction.HOST_TO_BOARD:
             nodes.append(BROADCAST_NODE)
@@ -82,7 +96,7 @@ def vectors() -> list[dict[str, Any]]:
             arbitration_id, data = encode_can(message, node)
             out.append(
                 {
-                    "message": cls.TYPE.name,
+                    "message": cls.NAME,
                     "case": label,
                     "node_id": node,
                     "fields": message.values(),
@@ -117,8 +131,40 @@ def _dbc_number(value: float) -> str:
     return f"{value:.10g}"
 
 
+#: a DBC message has one set of uniquely named signals, so a type with variants is one multiplexed
+#: message: its multiplexer signal, and the multiplexer values of each variant (PROTOCOL.md section 8)
+DBC_MULTIPLEXERS: dict[MessageType, tuple[str, dict[type[Message], tuple[int, int]]]] = {
+    MessageType.SEGMENT: ("sector", {Segment: (1, 15), PairSegment: (0, 0)}),
+}
+#: the DBC signal of each field of a variant, where the names would clash with its type's others
+DBC_SIGNALS: dict[type[Message], dict[str, str]] = {
+    PairSegment: {
+        "variant": "sector",  # the multiplexer
+        "sector": "pair_sector",
+        "amplitude_v": "pair_amplitude_v",
+        "duration_us": "pair_duration_us",
+    },
+}
+
+
+def dbc_signal_name(cls: type[Message], field_name: str) -> str:
+    """The signal of ``piezod.dbc`` that carries field ``field_name`` of ``cls``."""
+    return DBC_SIGNALS.get(cls, {}).get(field_name, field_name)
+
+
+def _signal_range(spec: Field) -> tuple[float, float]:
+    if spec.kind is not None and spec.kind is not Faults:
+        members = [int(v) for v in spec.kind]  # type: ignore[attr-defined]
+        return min(members), max(members)
+    return spec.raw_minimum / spec.divisor, spec.raw_maximum / spec.divisor
+
+
 def dbc() -> str:
-    """The CAN database: every message at node 0 (match frames with the mask 0x7E0)."""
+    """The CAN database: every message type at node 0 (match frames with the mask 0x7E0).
+
+    A type with variants is one message multiplexed by the field that tells them apart
+    (DBC_MULTIPLEXERS): SEGMENT's signals for sector 1-15, PAIR_SEGMENT's for sector 0.
+    """
     lines = [
         f'VERSION "piezod firmware protocol {PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}"',
         "",
@@ -127,6 +173,7 @@ def dbc() -> str:
         "\tBA_DEF_",
         "\tBA_",
         "\tVAL_",
+        "\tSG_MUL_VAL_",
         "",
         "BS_:",
         "",
@@ -135,35 +182,55 @@ def dbc() -> str:
     ]
     comments = []
     values = []
-    for cls in MESSAGE_CLASSES:
-        frame_id = can_id(cls.TYPE, 0)
-        sender, receiver = ("HOST", "BOARD") if cls.DIRECTION is Direction.HOST_TO_BOARD else ("BOARD", "HOST")
-        lines.append(f"BO_ {frame_id} {cls.TYPE.name}: {cls.size()} {sender}")
-        for spec in cls.LAYOUT:
-            sign = "-" if spec.signed else "+"
-            factor = 1 / spec.divisor
-            lo = spec.raw_minimum / spec.divisor
-            hi = spec.raw_maximum / spec.divisor
-            if spec.kind is not None and spec.kind is not Faults:
-                members = [int(v) for v in spec.kind]  # type: ignore[attr-defined]
-                lo, hi = min(members), max(members)
-            lines.append(
-                f" SG_ {spec.name} : {spec.start}|{spec.bits}@1{sign} ({_dbc_number(factor)},0) "
-                f'[{_dbc_number(lo)}|{_dbc_number(hi)}] "{spec.unit}" {receiver}'
-            )
-            if spec.doc:
-                comments.append(f'CM_ SG_ {frame_id} {spec.name} "{spec.doc}";')
-            if spec.kind is not None and spec.kind is not Faults:
-                choices = " ".join(f'{int(v)} "{v.name}"' for v in spec.kind)  # type: ignore[attr-defined]
-                values.append(f"VAL_ {frame_id} {spec.name} {choices} ;")
+    multiplexed = []
+    for message_type in dict.fromkeys(cls.TYPE for cls in MESSAGE_CLASSES):
+        variants = [cls for cls in MESSAGE_CLASSES if message_type == cls.TYPE]
+        first = variants[0]
+        frame_id = can_id(message_type, 0)
+        sender, receiver = ("HOST", "BOARD") if first.DIRECTION is Direction.HOST_TO_BOARD else ("BOARD", "HOST")
+        lines.append(f"BO_ {frame_id} {message_type.name}: {first.size()} {sender}")
+        multiplexer, mux_values = DBC_MULTIPLEXERS.get(message_type, ("", {}))
+        shared = set.intersection(*({dbc_signal_name(c, f.name) for f in c.LAYOUT} for c in variants))
+        emitted: set[str] = set()
+        for cls in variants:
+            for spec in cls.LAYOUT:
+                name = dbc_signal_name(cls, spec.name)
+                if name in emitted:
+                    continue  # a field every variant has (seq), or the multiplexer
+                emitted.add(name)
+                sign = "-" if spec.signed else "+"
+                lo, hi = _signal_range(spec)
+                marker = ""
+                if name == multiplexer:
+                    marker = " M"
+                    lo = min(low for low, _ in mux_values.values())
+                    hi = max(high for _, high in mux_values.values())
+                elif name not in shared:
+                    low, high = mux_values[cls]
+                    marker = f" m{low}"
+                    multiplexed.append(f"SG_MUL_VAL_ {frame_id} {name} {multiplexer} {low}-{high};")
+                lines.append(
+                    f" SG_ {name}{marker} : {spec.start}|{spec.bits}@1{sign} ({_dbc_number(1 / spec.divisor)},0) "
+                    f'[{_dbc_number(lo)}|{_dbc_number(hi)}] "{spec.unit}" {receiver}'
+                )
+                if spec.doc:
+                    comments.append(f'CM_ SG_ {frame_id} {name} "{spec.doc}";')
+                if spec.kind is not None and spec.kind is not Faults:
+                    choices = " ".join(f'{int(v)} "{v.name}"' for v in spec.kind)  # type: ignore[attr-defined]
+                    values.append(f"VAL_ {frame_id} {name} {choices} ;")
         lines.append("")
-        comments.insert(len(comments), f'CM_ BO_ {frame_id} "{cls.DOC}";')
+        doc = first.DOC
+        for cls in variants[1:]:
+            low, high = mux_values[cls]
+            value = str(low) if low == high else f"{low}-{high}"
+            doc += f" With {multiplexer} {value} ({cls.NAME}, since {_since(cls)}): {cls.DOC[0].lower()}{cls.DOC[1:]}"
+        comments.append(f'CM_ BO_ {frame_id} "{doc}";')
     header_comment = (
         'CM_ "piezod host <-> driver board protocol. Identifier = message type << 5 | node id '
         "(boards 0-30, 31 = broadcast from the host); messages are listed at node 0: match frames with "
         'the frame id mask 0x7E0 (cantools decode -m 0x7E0). Specification: PROTOCOL.md.";'
     )
-    return "\n".join([*lines, header_comment, *comments, *values, ""]) + "\n"
+    return "\n".join([*lines, header_comment, *comments, *values, *multiplexed, ""]) + "\n"
 
 
 # --- the generated sections of PROTOCOL.md ----------------------------------------------------------------
@@ -173,6 +240,15 @@ def _since(cls: type[Message]) -> str:
     return f"{cls.SINCE[0]}.{cls.SINCE[1]}"
 
 
+def _type_of(cls: type[Message]) -> str:
+    """The type number, and for a variant the field value that marks it: ``0x06, sector 0``."""
+    if cls.TYPE.name == cls.NAME:
+        return f"0x{cls.TYPE:02X}"
+    multiplexer, mux_values = DBC_MULTIPLEXERS[cls.TYPE]
+    low, high = mux_values[cls]
+    return f"0x{cls.TYPE:02X}, {multiplexer} {low if low == high else f'{low}-{high}'}"
+
+
 def _message_table() -> str:
     lines = [
         "| type | message | direction | CAN id (node n) | DLC | since | what it does |",
@@ -180,7 +256,7 @@ def _message_table() -> str:
     ]
     for cls in MESSAGE_CLASSES:
         lines.append(
-            f"| 0x{cls.TYPE:02X} | {cls.TYPE.name} | {cls.DIRECTION.value} | 0x{can_id(cls.TYPE, 0):03X} + n "
+            f"| {_type_of(cls)} | {cls.NAME} | {cls.DIRECTION.value} | 0x{can_id(cls.TYPE, 0):03X} + n "
             f"| {cls.size()} | {_since(cls)} | {cls.DOC} |"
         )
     return "\n".join(lines)
@@ -190,7 +266,7 @@ def _layout_tables() -> str:
     out = []
     for cls in MESSAGE_CLASSES:
         since = f", since {_since(cls)}" if cls.SINCE != (1, 0) else ""
-        out.append(f"#### {cls.TYPE.name} (type 0x{cls.TYPE:02X}, {cls.size()} data bytes{since})")
+        out.append(f"#### {cls.NAME} (type {_type_of(cls)}, {cls.size()} data bytes{since})")
         out.append("")
         out.append("| bits | field | range | unit, resolution | meaning |")
         out.append("|---|---|---|---|---|")
@@ -237,12 +313,19 @@ def _replacement() -> str:
     return format_replacement_table()
 
 
+def _pair_frequency() -> str:
+    from firmware_protocol.capacity import format_pair_frequency_table
+
+    return format_pair_frequency_table()
+
+
 GENERATED_SECTIONS = {
     "messages": _message_table,
     "layouts": _layout_tables,
     "enums": _enum_tables,
     "capacity": _capacity,
     "replacement": _replacement,
+    "pair frequency": _pair_frequency,
 }
 
 

@@ -9,7 +9,7 @@ host-to-board messages only. Pure: bytes in, messages out.
 from __future__ import annotations
 
 from firmware_protocol.errors import DecodeError, FieldError, LocalProtocolError
-from firmware_protocol.messages import BY_TYPE, Direction, Message
+from firmware_protocol.messages import Direction, Message, message_class
 
 NODE_BITS = 5
 NODE_MASK = (1 << NODE_BITS) - 1
@@ -40,7 +40,7 @@ def encode_payload(message: Message) -> bytes:
 def decode_payload(cls: type[Message], data: bytes) -> Message:
     """The message of type ``cls`` in ``data``; reserved bits are ignored (a later minor version may use them)."""
     if len(data) != cls.size():
-        raise DecodeError(f"{cls.TYPE.name} has {cls.size()} data bytes, not {len(data)}")
+        raise DecodeError(f"{cls.NAME} has {cls.size()} data bytes, not {len(data)}")
     word = int.from_bytes(data, "little")
     values = {}
     for spec in cls.LAYOUT:
@@ -53,7 +53,7 @@ def decode_payload(cls: type[Message], data: bytes) -> Message:
     try:
         return cls(**values)
     except FieldError as err:
-        raise DecodeError(f"invalid {cls.TYPE.name}: {err}") from err
+        raise DecodeError(f"invalid {cls.NAME}: {err}") from err
 
 
 def encode_can(message: Message, node_id: int) -> tuple[int, bytes]:
@@ -70,12 +70,13 @@ def decode_can(arbitration_id: int, data: bytes) -> tuple[int, Message]:
     """
     if isinstance(arbitration_id, bool) or not isinstance(arbitration_id, int) or not 0 <= arbitration_id <= 0x7FF:
         raise DecodeError(f"not an 11-bit identifier: {arbitration_id!r}")
-    cls = BY_TYPE.get(arbitration_id >> NODE_BITS)
+    data = bytes(data)
+    cls = message_class(arbitration_id >> NODE_BITS, data)  # SEGMENT's variant is in its payload
     if cls is None:
         raise DecodeError(
             f"unknown message type 0x{arbitration_id >> NODE_BITS:02X} in identifier 0x{arbitration_id:03X}"
         )
     node_id = arbitration_id & NODE_MASK
     if node_id == BROADCAST_NODE and cls.DIRECTION is not Direction.HOST_TO_BOARD:
-        raise DecodeError(f"{cls.TYPE.name} from the broadcast node {BROADCAST_NODE}")
-    return node_id, decode_payload(cls, bytes(data))
+        raise DecodeError(f"{cls.NAME} from the broadcast node {BROADCAST_NODE}")
+    return node_id, decode_payload(cls, data)

@@ -1,5 +1,6 @@
-"""How long frames take on the wire, how many segments per second a link can carry, and what
-replacing queued segments (TRUNCATE) costs.
+"""How long frames take on the wire, how many segments per second a link can carry (a PAIR_SEGMENT
+is a SEGMENT frame: the numbers hold for both), and what a state command costs: replacing queued
+segments (TRUNCATE), setting the pair frequency (PAIR_FREQUENCY).
 
 CAN: a classic data frame with an 11-bit identifier is SOF, identifier, RTR, IDE,
 r0, DLC, data and CRC-15 (all bit-stuffed: after five equal bits the transmitter
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from firmware_protocol.messages import Ack, Position, Segment, Status, Truncate
+from firmware_protocol.messages import Ack, Message, PairFrequency, Position, Segment, Status, Truncate
 from firmware_protocol.serial_framing import CRC_BYTES, DELIMITER, HEADER_BYTES
 
 CAN_TAIL_BITS = 1 + 1 + 1 + 7 + 3  # CRC delimiter, ACK slot, ACK delimiter, EOF, intermission
@@ -81,6 +82,8 @@ def serial_frame_bytes(data_bytes: int, *, worst: bool) -> int:
 
 @dataclass(frozen=True)
 class Capacity:
+    """Segments per second on one link; a PAIR_SEGMENT is a SEGMENT frame, so they hold for any mix of both."""
+
     link: str
     rate: int  # bit/s or baud
     segment_bits: float  # per segment: its frame and its share of ACKs
@@ -133,15 +136,15 @@ def format_capacity_table() -> str:
     return "\n".join(lines)
 
 
-# --- replacing queued segments ------------------------------------------------------------------------
+# --- state commands: replacing queued segments, setting the pair frequency ------------------------------
 
 #: how often closed-loop tracking might replan, for the share of the link a replacement takes
 REPLAN_INTERVAL_S = 0.01
 
 
 @dataclass(frozen=True)
-class ReplacementCost:
-    """One replacement on the wire, worst case: the TRUNCATE, then the STATUS and ACK that answer it."""
+class CommandCost:
+    """One state command on the wire, worst case: its frame, then the STATUS and ACK that answer it."""
 
     link: str
     rate: int  # bit/s or baud
@@ -154,38 +157,62 @@ class ReplacementCost:
 
     @property
     def round_trip_us(self) -> float:
-        """From the TRUNCATE's first bit to the last bit of its answer, the board's processing not included.
+        """From the command's first bit to the last bit of its answer, the board's processing not included.
 
         The answer follows the request on either link, full duplex or not, so the two add up.
         """
         return self.total_bits / self.rate * 1e6
 
 
-def can_replacement(bitrate: int) -> ReplacementCost:
+#: the cost of replacing queued segments: one TRUNCATE
+ReplacementCost = CommandCost
+
+
+def can_command_cost(bitrate: int, command: type[Message]) -> CommandCost:
     reply = can_frame_bits_worst(Status.size()) + can_frame_bits_worst(Ack.size())
-    return ReplacementCost(f"CAN {bitrate // 1000} kbit/s", bitrate, can_frame_bits_worst(Truncate.size()), reply)
+    return CommandCost(f"CAN {bitrate // 1000} kbit/s", bitrate, can_frame_bits_worst(command.size()), reply)
 
 
-def serial_replacement(baud: int) -> ReplacementCost:
+def serial_command_cost(baud: int, command: type[Message]) -> CommandCost:
     def bits(data_bytes: int) -> int:
         return serial_frame_bytes(data_bytes, worst=True) * SERIAL_BITS_PER_BYTE
 
-    return ReplacementCost(f"serial {baud} baud", baud, bits(Truncate.size()), bits(Status.size()) + bits(Ack.size()))
+    return CommandCost(f"serial {baud} baud", baud, bits(command.size()), bits(Status.size()) + bits(Ack.size()))
 
 
-def replacement_table() -> list[ReplacementCost]:
+def command_cost_table(command: type[Message]) -> list[CommandCost]:
+    """The cost of one ``command`` on every link of PROTOCOL.md's capacity table."""
+    return [can_command_cost(rate, command) for rate in CAN_BITRATES] + [
+        serial_command_cost(baud, command) for baud in SERIAL_BAUDS
+    ]
+
+
+def can_replacement(bitrate: int) -> CommandCost:
+    return can_command_cost(bitrate, Truncate)
+
+
+def serial_replacement(baud: int) -> CommandCost:
+    return serial_command_cost(baud, Truncate)
+
+
+def replacement_table() -> list[CommandCost]:
     """The cost of one replacement on every link of PROTOCOL.md's capacity table."""
-    return [can_replacement(rate) for rate in CAN_BITRATES] + [serial_replacement(baud) for baud in SERIAL_BAUDS]
+    return command_cost_table(Truncate)
+
+
+def _format_command_costs(command: type[Message]) -> list[str]:
+    lines = [
+        f"| link | {command.NAME}, bits | STATUS + ACK, bits | round trip on the wire, µs |",
+        "|---|---|---|---|",
+    ]
+    for cost in command_cost_table(command):
+        lines.append(f"| {cost.link} | {cost.request_bits} | {cost.reply_bits} | {cost.round_trip_us:,.0f} |")
+    return lines
 
 
 def format_replacement_table() -> str:
     """The replacement table and what it means, as the Markdown PROTOCOL.md contains."""
-    lines = [
-        "| link | TRUNCATE, bits | STATUS + ACK, bits | round trip on the wire, µs |",
-        "|---|---|---|---|",
-    ]
-    for cost in replacement_table():
-        lines.append(f"| {cost.link} | {cost.request_bits} | {cost.reply_bits} | {cost.round_trip_us:,.0f} |")
+    lines = _format_command_costs(Truncate)
     fastest = can_replacement(CAN_BITRATES[-1])
     wire_us = fastest.round_trip_us
     segments = fastest.total_bits / can_capacity(CAN_BITRATES[-1]).segment_bits
@@ -195,5 +222,19 @@ def format_replacement_table() -> str:
         f"At {CAN_BITRATES[-1] // 1000} kbit/s a replacement's round trip on the wire is {wire_us:.0f} µs "
         f"({wire_us / 1000:.1f} ms), the bus time of {segments:.1f} segments: replanning every "
         f"{REPLAN_INTERVAL_S * 1000:.0f} ms takes {share:.1%} of the bus.",
+    ]
+    return "\n".join(lines)
+
+
+def format_pair_frequency_table() -> str:
+    """What setting the pair frequency costs, once per job (and per change), as PROTOCOL.md contains it."""
+    lines = _format_command_costs(PairFrequency)
+    fastest = can_command_cost(CAN_BITRATES[-1], PairFrequency)
+    segments = fastest.total_bits / can_capacity(CAN_BITRATES[-1]).segment_bits
+    lines += [
+        "",
+        f"At {CAN_BITRATES[-1] // 1000} kbit/s setting the pair frequency takes {fastest.round_trip_us:.0f} µs on "
+        f"the wire, the bus time of {segments:.1f} segments: once per job, before its first PAIR_SEGMENT, and once "
+        "per change of the pair frequency.",
     ]
     return "\n".join(lines)

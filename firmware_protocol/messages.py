@@ -12,11 +12,11 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeAlias
 
 from firmware_protocol.errors import FieldError
 
-PROTOCOL_VERSION = (1, 1)
+PROTOCOL_VERSION = (1, 2)
 
 SEQ_BITS = 13
 SEQ_MODULO = 1 << SEQ_BITS  # segment sequence numbers wrap at 8192
@@ -44,6 +44,7 @@ class MessageType(enum.IntEnum):
     INFO = 0x0F
     LIMITS = 0x10
     TRUNCATE = 0x11  # since 1.1
+    PAIR_FREQUENCY = 0x12  # since 1.2
 
 
 class Direction(enum.Enum):
@@ -89,7 +90,7 @@ class Faults(enum.IntFlag):
 class NackReason(enum.IntEnum):
     GAP = 1  # a segment arrived out of order; ``seq`` is the one the board expects next
     QUEUE_FULL = 2  # the host sent beyond the advertised credit
-    BAD_VALUE = 3  # a segment outside the board's limits (sector, amplitude, frequency)
+    BAD_VALUE = 3  # outside the board's limits (sector, amplitude, frequency), or a pair segment without a frequency
     STATE = 4  # not allowed in the board's current state
     VERSION = 5  # the host's protocol major version differs: nothing but GET_INFO is served
 
@@ -195,6 +196,13 @@ class Message:
     DOC: ClassVar[str] = ""
     #: the protocol version that introduced the message: a board of an older minor version drops it
     SINCE: ClassVar[tuple[int, int]] = (1, 0)
+    #: the message's name in the spec: its type's, or its variant's (a PAIR_SEGMENT is a SEGMENT)
+    NAME: ClassVar[str]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "NAME" not in cls.__dict__ and "TYPE" in cls.__dict__:
+            cls.NAME = cls.TYPE.name
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -239,7 +247,7 @@ class Segment(Message):
     DIRECTION = Direction.HOST_TO_BOARD
     LAYOUT = (
         _seq(),
-        Field("sector", 13, 4, minimum=1, doc="electrode sector j, 1-based"),
+        Field("sector", 13, 4, minimum=1, doc="electrode sector j, 1-based (0 marks a PAIR_SEGMENT, since 1.2)"),
         Field("amplitude_v", 17, 10, unit="V", divisor=10, doc="excitation amplitude, 0.1 V steps"),
         Field("frequency_hz", 27, 17, unit="Hz", doc="excitation frequency, 1 Hz steps"),
         Field("duration_us", 44, 20, unit="us", minimum=1, doc="how long to excite, 1 µs steps"),
@@ -250,6 +258,45 @@ class Segment(Message):
     amplitude_v: float
     frequency_hz: int
     duration_us: int
+
+
+#: the value of SEGMENT's ``sector`` field (bits 13-16) that marks a PAIR_SEGMENT: out of range for a
+#: 1.0 or 1.1 receiver, which drops the frame as invalid and so never moves by it
+PAIR_VARIANT = 0
+
+
+@dataclass(frozen=True)
+class PairSegment(Message):
+    """Two neighbouring sectors excited at once, at one frequency: a variant of SEGMENT, since 1.2.
+
+    It is a SEGMENT on the wire (type 0x06, DLC 8, the same sequence numbers), so every sender orders
+    it among the single SEGMENTs and before a later TRUNCATE. Its frequency is not in the frame: the
+    board takes the pair frequency in force (PAIR_FREQUENCY) when it receives the segment.
+    """
+
+    TYPE = MessageType.SEGMENT
+    NAME = "PAIR_SEGMENT"
+    DIRECTION = Direction.HOST_TO_BOARD
+    SINCE = (1, 2)
+    LAYOUT = (
+        _seq(),
+        Field("variant", 13, 4, maximum=PAIR_VARIANT, doc="SEGMENT's sector field: 0 marks a two-sector segment"),
+        Field("sector", 17, 4, minimum=1, doc="the first sector j, 1-based; the second is j + 1, or 1 after m"),
+        Field("amplitude_v", 21, 10, unit="V", divisor=10, doc="sector j's amplitude, 0.1 V steps"),
+        Field("next_amplitude_v", 31, 10, unit="V", divisor=10, doc="the next sector's amplitude, 0.1 V steps"),
+        Field("duration_us", 41, 20, unit="us", minimum=1, doc="how long to excite, 1 µs steps"),
+    )
+    DOC = "Queue one segment that excites two neighbouring sectors at once, at the pair frequency."
+    seq: int
+    sector: int
+    amplitude_v: float
+    next_amplitude_v: float
+    duration_us: int
+    variant: int = PAIR_VARIANT
+
+    def next_sector(self, sectors: int) -> int:
+        """The second sector on a board of ``sectors`` sectors: ``sector + 1``, or 1 after the last."""
+        return self.sector % sectors + 1
 
 
 @dataclass(frozen=True)
@@ -356,6 +403,22 @@ class Truncate(Message):
     )
     command: int
     from_seq: int
+
+
+@dataclass(frozen=True)
+class PairFrequency(Message):
+    """The frequency of every PAIR_SEGMENT the board receives from now on: a state command, since 1.2."""
+
+    TYPE = MessageType.PAIR_FREQUENCY
+    DIRECTION = Direction.HOST_TO_BOARD
+    SINCE = (1, 2)
+    LAYOUT = (
+        _command_counter(),
+        Field("frequency_hz", 8, 17, unit="Hz", minimum=1, doc="the pair frequency, 1 Hz steps"),
+    )
+    DOC = "Set the frequency of the PAIR_SEGMENTs received from now on; each keeps the one it was received with."
+    command: int
+    frequency_hz: int
 
 
 # --- board to host ---------------------------------------------------------------------------------
@@ -492,14 +555,34 @@ class Limits(Message):
     watchdog_ms: int
 
 
+#: every message in type order (the order of CAN arbitration), each variant after its type's message
 MESSAGE_CLASSES: tuple[type[Message], ...] = (
-    Estop, Fault, Stop, Hold, Nack, Ack, Segment, Resume, Start, ClearFault,
-    Heartbeat, Status, Position, GetStatus, GetInfo, Info, Limits, Truncate,
+    Estop, Fault, Stop, Hold, Nack, Ack, Segment, PairSegment, Resume, Start, ClearFault,
+    Heartbeat, Status, Position, GetStatus, GetInfo, Info, Limits, Truncate, PairFrequency,
 )  # fmt: skip
-BY_TYPE: dict[int, type[Message]] = {cls.TYPE: cls for cls in MESSAGE_CLASSES}
-BY_NAME: dict[str, type[Message]] = {cls.TYPE.name: cls for cls in MESSAGE_CLASSES}
+#: the class of each message type; a type with variants maps to the one named after it (SEGMENT to
+#: Segment): ``message_class`` picks the variant a payload holds
+BY_TYPE: dict[int, type[Message]] = {cls.TYPE: cls for cls in MESSAGE_CLASSES if cls.TYPE.name == cls.NAME}
+#: every message by its spec name, variants included ("PAIR_SEGMENT")
+BY_NAME: dict[str, type[Message]] = {cls.NAME: cls for cls in MESSAGE_CLASSES}
 #: state commands: ordered by their command counter, confirmed by ACK.command
-STATE_COMMANDS: tuple[type[Message], ...] = (Stop, Hold, Resume, Start, ClearFault, Truncate)
+STATE_COMMANDS: tuple[type[Message], ...] = (Stop, Hold, Resume, Start, ClearFault, Truncate, PairFrequency)
+#: a segment of either variant: what takes a sequence number and a queue slot
+AnySegment: TypeAlias = Segment | PairSegment
+
+
+def message_class(message_type: int, data: bytes) -> type[Message] | None:
+    """The class of the message of type ``message_type`` with payload ``data``; None for an unknown type.
+
+    SEGMENT's ``sector`` field tells its variants apart: 1-15 a Segment, 0 (PAIR_VARIANT) a PairSegment.
+    A payload too short to hold the field reads it as 0, and then fails the length check like any other.
+    """
+    if message_type == MessageType.SEGMENT:
+        marker = Segment.LAYOUT[1]
+        variant = (int.from_bytes(data, "little") >> marker.start) & ((1 << marker.bits) - 1)
+        return PairSegment if variant == PAIR_VARIANT else Segment
+    return BY_TYPE.get(message_type)
+
 
 MAX_SEGMENT_DURATION_US = Segment.LAYOUT[4].raw_maximum
 MAX_AMPLITUDE_V = Segment.LAYOUT[2].raw_maximum / 10

@@ -17,7 +17,7 @@ from collections import Counter
 
 from firmware_protocol.can_codec import BROADCAST_NODE, check_node, decode_payload, encode_payload
 from firmware_protocol.errors import CrcError, DecodeError, FramingError, RemoteProtocolError
-from firmware_protocol.messages import BY_TYPE, Direction, Message
+from firmware_protocol.messages import Direction, Message, message_class
 
 END = 0xC0
 ESC = 0xDB
@@ -91,12 +91,12 @@ def decode_frame(stuffed: bytes) -> tuple[int, Message]:
     body, received = frame[:-CRC_BYTES], int.from_bytes(frame[-CRC_BYTES:], "big")
     if crc16(body) != received:
         raise CrcError(f"CRC 0x{received:04X} does not match 0x{crc16(body):04X}")
-    cls = BY_TYPE.get(body[0])
+    cls = message_class(body[0], body[HEADER_BYTES:])  # SEGMENT's variant is in its payload
     if cls is None:
         raise DecodeError(f"unknown message type 0x{body[0]:02X}")
     node_id = body[1]
     if node_id > BROADCAST_NODE or (node_id == BROADCAST_NODE and cls.DIRECTION is not Direction.HOST_TO_BOARD):
-        raise DecodeError(f"invalid node id {node_id} for {cls.TYPE.name}")
+        raise DecodeError(f"invalid node id {node_id} for {cls.NAME}")
     return node_id, decode_payload(cls, body[HEADER_BYTES:])
 
 

@@ -23,6 +23,7 @@ from firmware_protocol.messages import (
     SEQ_MODULO,
     STATE_COMMANDS,
     Ack,
+    AnySegment,
     BoardState,
     ClearFault,
     Direction,
@@ -39,6 +40,8 @@ from firmware_protocol.messages import (
     Message,
     Nack,
     NackReason,
+    PairFrequency,
+    PairSegment,
     Position,
     Resume,
     Segment,
@@ -251,7 +254,7 @@ class HostStats:
 
 @dataclass
 class _InFlight:
-    segment: Segment
+    segment: AnySegment  # a pair segment is a segment: numbered, acknowledged and resent alike
     sent_at: float
     retransmitted: bool = False
 
@@ -295,6 +298,7 @@ class HostSession:
         # the counter of a TRUNCATE sent whose effect no ACK has shown yet: until one does, an ACK
         # cannot tell where the board's sequence stands, as the TRUNCATE may take it back
         self._truncate_sent: int | None = None
+        self._pair_frequency_hz: int | None = None  # the last PAIR_FREQUENCY the board confirmed
         self._estop_until_confirmed = False
         self._estop_sent_at = -math.inf
         self._estop_counter = 0
@@ -378,7 +382,85 @@ class HostSession:
         """
         if self.window() <= 0:
             raise LocalProtocolError("no credit: wait until window() > 0")
-        segment = Segment(self._next_seq, sector, amplitude_v, frequency_hz, duration_us)
+        return self._send_new(Segment(self._next_seq, sector, amplitude_v, frequency_hz, duration_us), now)
+
+    @property
+    def supports_pairs(self) -> bool:
+        """The board speaks protocol 1.2 or later of our major version: it takes pair segments.
+
+        A 1.0 or 1.1 board drops PAIR_SEGMENT and PAIR_FREQUENCY unseen.
+        """
+        return (
+            self.ready
+            and self.info is not None
+            and self.info.protocol_major == PROTOCOL_VERSION[0]
+            and self.info.protocol_minor >= PairSegment.SINCE[1]
+        )
+
+    @property
+    def pair_frequency_hz(self) -> int | None:
+        """The pair frequency the board confirmed last; None before one is, and after the board reset."""
+        return self._pair_frequency_hz
+
+    @property
+    def pair_frequency_pending(self) -> bool:
+        """A PAIR_FREQUENCY is queued or sent and not yet confirmed or refused: no pair segment may be sent."""
+        return any(isinstance(c.message, PairFrequency) for c in self._commands)
+
+    def set_pair_frequency(self, frequency_hz: int, now: float) -> int:
+        """Set the frequency of the pair segments sent from now on; returns the command counter.
+
+        A state command (PROTOCOL.md sections 1.3 and 3.4): CommandConfirmed(PairFrequency, counter)
+        tells that the board has it, and ``pair_frequency_hz`` is then ``frequency_hz``; CommandFailed
+        that it refused it (BAD_VALUE: outside its LIMITS) or never answered (``pair_frequency_hz`` is
+        then None: the board may have it or not). Until one of the two, ``send_pair_segment`` refuses.
+
+        Raises:
+            LocalProtocolError: not connected, a board older than 1.2, or a pair segment not yet
+                acknowledged (it may still be received, and take the new frequency instead of its own).
+            FieldError: ``frequency_hz`` outside 1 to 131071 Hz.
+        """
+        if not self.supports_pairs:
+            raise LocalProtocolError(
+                "the board does not take pair segments: not connected, or its protocol is before 1.2"
+            )
+        if self._command_counter is None:
+            raise LocalProtocolError("not connected: the board's command counter is not known yet")
+        if any(isinstance(entry.segment, PairSegment) for entry in self._in_flight):
+            raise LocalProtocolError("a pair segment is not acknowledged yet: change the pair frequency after it is")
+        counter = (self._command_counter + 1) % COUNTER_MODULO
+        message = PairFrequency(counter, frequency_hz)
+        self._command_counter = counter
+        self._commands.append(_PendingCommand(message, counter))
+        self._pump_commands(now)
+        return counter
+
+    def send_pair_segment(
+        self, sector: int, amplitude_v: float, next_amplitude_v: float, duration_us: int, now: float
+    ) -> int:
+        """Number and queue one pair segment (sectors ``sector`` and the next one, at the pair frequency).
+
+        It shares the sequence numbers, the window, acknowledgement, retransmission and TRUNCATE with
+        ``send_segment``'s segments, and runs at the pair frequency confirmed last. Returns its sequence number.
+
+        Raises:
+            LocalProtocolError: a board older than 1.2, no pair frequency confirmed, a PAIR_FREQUENCY
+                pending, or the window closed (see ``window()``).
+            FieldError: a value outside the protocol's ranges.
+        """
+        if not self.supports_pairs:
+            raise LocalProtocolError(
+                "the board does not take pair segments: not connected, or its protocol is before 1.2"
+            )
+        if self.pair_frequency_pending:
+            raise LocalProtocolError("a PAIR_FREQUENCY is pending: wait until it is confirmed")
+        if self._pair_frequency_hz is None:
+            raise LocalProtocolError("no pair frequency: set_pair_frequency() first")
+        if self.window() <= 0:
+            raise LocalProtocolError("no credit: wait until window() > 0")
+        return self._send_new(PairSegment(self._next_seq, sector, amplitude_v, next_amplitude_v, duration_us), now)
+
+    def _send_new(self, segment: AnySegment, now: float) -> int:
         self._next_seq = seq_add(self._next_seq, 1)
         if not self._in_flight:
             self._rto_timer = now
@@ -397,6 +479,8 @@ class HostSession:
             raise LocalProtocolError(f"{kind.__name__} is not a state command")
         if kind is Truncate:
             raise LocalProtocolError("TRUNCATE names a segment: use truncate(from_seq, now)")
+        if kind is PairFrequency:
+            raise LocalProtocolError("PAIR_FREQUENCY carries a frequency: use set_pair_frequency(frequency_hz, now)")
         if self._command_counter is None:
             raise LocalProtocolError("not connected: the board's command counter is not known yet")
         self._command_counter = (self._command_counter + 1) % COUNTER_MODULO
@@ -466,7 +550,7 @@ class HostSession:
         message = Estop(self._estop_counter)
         self._estop_until_confirmed = True
         self._estop_sent_at = now
-        self._commands.clear()
+        self._drop_commands()
         self._truncation = None  # the stream ends in ESTOP: no new sequence to wait for
         self._send(message, now)
         return message
@@ -605,6 +689,8 @@ class HostSession:
             events.append(CommandConfirmed(type(done.message), done.counter))
             if isinstance(done.message, Stop):
                 events += self._abort("STOP cleared the board's queue", now, AbortCause.STOPPED)
+            elif isinstance(done.message, PairFrequency):
+                self._pair_frequency_hz = done.message.frequency_hz
             elif self._truncation is not None and self._truncation.counter == done.counter:
                 truncation, self._truncation = self._truncation, None
         if self._acked_seq is None:
@@ -735,6 +821,7 @@ class HostSession:
             reason = f"board {self.node_id} reset (boot id {old:#06x} → {boot_id:#06x})"
             events += self._abort(reason, now, AbortCause.RESET)
             self._commands.clear()
+            self._pair_frequency_hz = None  # a new boot has none
             self._command_counter = None
             self.connect(now)
 
@@ -763,7 +850,7 @@ class HostSession:
 
     def _lose(self, reason: str, now: float) -> list[Event]:
         self.state = HostState.LOST
-        self._commands.clear()
+        self._drop_commands()
         self._truncation = None
         self._truncate_sent = None
         self._in_flight.clear()
@@ -829,9 +916,17 @@ class HostSession:
             if isinstance(head.message, Truncate):
                 self._truncate_sent = head.counter
 
+    def _drop_commands(self) -> None:
+        """Forget the pending commands; a PAIR_FREQUENCY sent may have been applied: the pair frequency is unknown."""
+        if any(isinstance(c.message, PairFrequency) and c.attempts for c in self._commands):
+            self._pair_frequency_hz = None
+        self._commands.clear()
+
     def _expire_commands(self, now: float) -> list[Event]:
         if self._commands and self._commands[0].attempts > self.config.command_attempts:
             failed = self._commands.popleft()
+            if isinstance(failed.message, PairFrequency):
+                self._pair_frequency_hz = None  # applied or not: no answer tells
             reason = "no confirmation from the board"
             return [
                 CommandFailed(type(failed.message), failed.counter, reason),
@@ -879,15 +974,18 @@ class BoardStats:
     duplicates: int = 0
     gaps: int = 0
     rejected: int = 0
-    too_new: int = 0  # messages of a later minor version than the board's: dropped as unknown types
+    # messages of a later minor version than the board's, dropped as invalid frames: an unknown type
+    # (TRUNCATE to 1.0, PAIR_FREQUENCY to 1.1), or a SEGMENT whose sector 0 is out of range (PAIR_SEGMENT)
+    too_new: int = 0
 
 
 class BoardSession:
     """The board's end of the protocol: its state machine, segment queue, ACKs and watchdog.
 
-    The application (firmware or emulator) executes ``current_segment()`` while ``state``
-    is RUNNING, reports ``segment_finished()``, and reports hardware faults with
-    ``raise_fault()`` and ``set_condition()``.
+    The application (firmware or emulator) executes ``current_segment()`` at
+    ``current_frequency_hz()`` while ``state`` is RUNNING, reports ``segment_finished()``,
+    and reports hardware faults with ``raise_fault()`` and ``set_condition()``. A
+    PairSegment excites its sector and ``next_sector(config.sectors)`` at once.
     """
 
     def __init__(self, config: BoardConfig, boot_id: int) -> None:
@@ -895,8 +993,11 @@ class BoardSession:
         self.boot_id = boot_id & 0xFFFF
         self.state = BoardState.IDLE
         self.faults = Faults.NONE
-        self.queue: deque[Segment] = deque()
-        self.early: dict[int, Segment] = {}  # received ahead of a missing one, waiting for it
+        self.queue: deque[AnySegment] = deque()
+        self.early: dict[int, AnySegment] = {}  # received ahead of a missing one, waiting for it
+        #: the frequency of the pair segments received from now on (PAIR_FREQUENCY); none after reset
+        self.pair_frequency_hz: int | None = None
+        self._latched: dict[int, int] = {}  # seq -> the pair frequency a queued or early pair segment took
         self.expected_seq = 0
         self.done_seq = SEQ_MODULO - 1  # nothing done yet
         self.stats = BoardStats()
@@ -917,9 +1018,28 @@ class BoardSession:
 
     # --- for the executor ------------------------------------------------------------------------
 
-    def current_segment(self) -> Segment | None:
+    def current_segment(self) -> AnySegment | None:
         """The segment to excite now: the head of the queue while RUNNING."""
         return self.queue[0] if self.state is BoardState.RUNNING and self.queue else None
+
+    def current_frequency_hz(self) -> int | None:
+        """The frequency of ``current_segment()``: its own, or the pair frequency it took when received."""
+        segment = self.current_segment()
+        return None if segment is None else self.frequency_hz_of(segment)
+
+    def frequency_hz_of(self, segment: AnySegment) -> int:
+        """The frequency a queued segment runs at (the head while HOLD, say).
+
+        Raises:
+            LocalProtocolError: a pair segment that is not queued here.
+        """
+        if isinstance(segment, Segment):
+            return segment.frequency_hz
+        frequency_hz = self._latched.get(segment.seq)
+        queued = self.early.get(segment.seq) or next((s for s in self.queue if s.seq == segment.seq), None)
+        if frequency_hz is None or queued != segment:
+            raise LocalProtocolError(f"pair segment {segment.seq} is not queued")
+        return frequency_hz
 
     @property
     def credit(self) -> int:
@@ -929,6 +1049,7 @@ class BoardSession:
         if not self.queue or self.queue[0].seq != seq:
             raise LocalProtocolError(f"segment {seq} is not the one in progress")
         self.queue.popleft()
+        self._latched.pop(seq, None)
         self.done_seq = seq
         gained = self.credit - self._credit_at_ack
         if gained >= self.config.ack_every or self._credit_at_ack < self.config.ack_every:
@@ -1005,7 +1126,7 @@ class BoardSession:
 
     # --- messages from the host ------------------------------------------------------------------------
 
-    def _on_segment(self, segment: Segment, now: float, events: list[Event]) -> None:
+    def _on_segment(self, segment: AnySegment, now: float, events: list[Event]) -> None:
         if not self._host_compatible:
             self._nack(segment.seq, NackReason.VERSION, now)
             return
@@ -1020,10 +1141,14 @@ class BoardSession:
         if ahead >= self.config.queue_capacity or not self.credit:
             self._nack(segment.seq, NackReason.QUEUE_FULL, now)
             return
-        if not self._within_limits(segment):
+        frequency_hz = self._runs_at(segment)
+        if frequency_hz is None:
             self.stats.rejected += 1
             self._nack(segment.seq, NackReason.BAD_VALUE, now)
             return
+        if isinstance(segment, PairSegment):
+            # taken at reception: a PAIR_FREQUENCY received later is for the pair segments after it
+            self._latched[segment.seq] = frequency_hz
         if ahead > 0:  # one or more before it are missing: keep it, note the holes
             self.stats.gaps += 1
             self.early[segment.seq] = segment
@@ -1033,7 +1158,10 @@ class BoardSession:
         while self.expected_seq in self.early:  # the gap is filled: the ones kept follow in order
             self._accept(self.early.pop(self.expected_seq), now)
 
-    def _accept(self, segment: Segment, now: float) -> None:
+    def _on_pairsegment(self, segment: PairSegment, now: float, events: list[Event]) -> None:
+        self._on_segment(segment, now, events)  # a SEGMENT in everything but what it excites
+
+    def _accept(self, segment: AnySegment, now: float) -> None:
         self.queue.append(segment)
         self._missing.pop(segment.seq, None)
         self.expected_seq = seq_add(self.expected_seq, 1)
@@ -1121,6 +1249,14 @@ class BoardSession:
         }
         self._command(message.command, now, events, moves, truncates_from=message.from_seq)
 
+    def _on_pairfrequency(self, message: PairFrequency, now: float, events: list[Event]) -> None:
+        moves: dict[BoardState, BoardState | None] = {
+            BoardState.IDLE: None,
+            BoardState.RUNNING: None,
+            BoardState.HOLD: None,
+        }
+        self._command(message.command, now, events, moves, pair_frequency_hz=message.frequency_hz)
+
     # --- helpers -----------------------------------------------------------------------------------
 
     def _command(
@@ -1133,6 +1269,7 @@ class BoardSession:
         clears_queue: bool = False,
         clears_faults: bool = False,
         truncates_from: int | None = None,
+        pair_frequency_hz: int | None = None,
     ) -> None:
         """Apply a state command once: a repeat is answered as the original was, a stale one ignored."""
         age = counter_diff(counter, self._last_command)
@@ -1148,12 +1285,16 @@ class BoardSession:
             reason = NackReason.VERSION
         elif self.state not in moves:
             reason = NackReason.STATE
+        elif pair_frequency_hz is not None and not self._frequency_within_limits(pair_frequency_hz):
+            reason = NackReason.BAD_VALUE
         else:
             target = moves[self.state]
             if clears_queue:
                 self._clear_queue(events)
             if truncates_from is not None:
                 self._truncate(truncates_from, events)
+            if pair_frequency_hz is not None:
+                self.pair_frequency_hz = pair_frequency_hz
             if clears_faults and target is BoardState.IDLE:
                 self.faults = Faults.NONE
             if target is not None and target is not self.state:
@@ -1168,13 +1309,24 @@ class BoardSession:
         else:
             self._out.put(Nack(counter, 1, reason, self.boot_id & 0xFF))
 
-    def _within_limits(self, segment: Segment) -> bool:
+    def _runs_at(self, segment: AnySegment) -> int | None:
+        """The frequency ``segment`` would run at, or None when it is outside the board's limits (BAD_VALUE).
+
+        A pair segment runs at the pair frequency in force, and is refused while none is set.
+        """
         c = self.config
-        return (
-            segment.sector <= c.sectors
-            and segment.amplitude_v <= c.max_amplitude_v
-            and c.min_frequency_hz <= segment.frequency_hz <= c.max_frequency_hz
-        )
+        if isinstance(segment, PairSegment):
+            amplitude_v, frequency_hz = max(segment.amplitude_v, segment.next_amplitude_v), self.pair_frequency_hz
+        else:
+            amplitude_v, frequency_hz = segment.amplitude_v, segment.frequency_hz
+        if segment.sector > c.sectors or amplitude_v > c.max_amplitude_v:
+            return None
+        if frequency_hz is None or not self._frequency_within_limits(frequency_hz):
+            return None
+        return frequency_hz
+
+    def _frequency_within_limits(self, frequency_hz: int) -> bool:
+        return self.config.min_frequency_hz <= frequency_hz <= self.config.max_frequency_hz
 
     def _nack(self, seq: int, reason: NackReason, now: float) -> None:
         self._out.put(Nack(seq, 0, reason, self.boot_id & 0xFF))
@@ -1207,6 +1359,7 @@ class BoardSession:
             self.queue.clear()
         # segments kept ahead of a gap are dropped too; the host resends from ACK.seq + 1
         self.early.clear()
+        self._latched.clear()
         self._missing.clear()
 
     def _truncate(self, from_seq: int, events: list[Event]) -> None:
@@ -1219,10 +1372,11 @@ class BoardSession:
         cut = from_seq if seq_diff(from_seq, first_discardable) >= 0 else first_discardable
         discarded = 0
         while self.queue and seq_diff(self.queue[-1].seq, cut) >= 0:
-            self.queue.pop()
+            self._latched.pop(self.queue.pop().seq, None)
             discarded += 1
         for seq in [seq for seq in self.early if seq_diff(seq, cut) >= 0]:
             del self.early[seq]
+            self._latched.pop(seq, None)
             discarded += 1
         for seq in [seq for seq in self._missing if seq_diff(seq, cut) >= 0]:
             del self._missing[seq]

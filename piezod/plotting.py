@@ -1,4 +1,4 @@
-"""Pictures of plans: the curve, its ε-tube (g* and g**), the legs coloured by sector.
+"""Pictures of plans: the curve, its ε-tube (g* and g**), the legs coloured by drive (sector, or pair of sectors).
 
 Uses matplotlib's object API with the Agg canvas (no pyplot, no global state, no
 display), so it runs in the daemon and on machines without a screen.
@@ -30,8 +30,49 @@ EQUAL_ASPECT_UP_TO = 8.0
 MEASURED_COLOUR = "#e69f00"
 #: points of an executed path drawn at most (the deviation panel measures all of them)
 MAX_DRAWN_POINTS = 20_000
-_SECTOR_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
-                   "#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#393b79", "#637939")  # fmt: skip
+#: each sector's, then (plans of pair drives) each pair's from m + 1 on; for three sectors and their pairs none is
+#: near the measured amber or the estimate's indigo (the console's plot.js keeps the same order)
+_SECTOR_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#8c564b", "#17becf", "#e377c2",
+                   "#9467bd", "#ff7f0e", "#bcbd22", "#7f7f7f", "#393b79", "#637939")  # fmt: skip
+
+
+def leg_groups(plan: Plan) -> list[tuple[np.ndarray, str, str]]:
+    """The plan's legs by drive, each group with its colour and legend: every sector alone, then every pair.
+
+    A sector keeps its colour in every plan; the pair from sector j (j with j + 1) takes the j-th colour after
+    the sectors'. A steered pair's legend gives the range of directions its legs took.
+    """
+    m = plan.settings.sectors
+    angles = plan.settings.sector_angles_deg()
+    paired = plan.paired
+    groups = []
+    for j in range(1, m + 1):
+        mask = (plan.sectors == j) & ~paired
+        if mask.any():
+            groups.append(
+                (mask, _SECTOR_COLOURS[(j - 1) % len(_SECTOR_COLOURS)], f"sector {j} (γ = {angles[j - 1]:g}°)")
+            )
+    for j in range(1, m + 1):
+        mask = (plan.sectors == j) & paired
+        if not mask.any():
+            continue
+        delta = plan.ends[mask] - plan.starts[mask]
+        directions = np.degrees(np.arctan2(delta[:, 1], delta[:, 0])) % 360.0
+        low, high = _angle_range_deg(directions)
+        spread = f"γ = {low:.0f}°" if high - low < 0.5 else f"γ from {low:.0f}° to {high % 360.0:.0f}°"
+        label = f"sectors {j}+{j % m + 1} together ({spread})"
+        groups.append((mask, _SECTOR_COLOURS[(m + j - 1) % len(_SECTOR_COLOURS)], label))
+    return groups
+
+
+def _angle_range_deg(angles_deg: np.ndarray) -> tuple[float, float]:
+    """The smallest arc holding every angle: its start and end (end ≥ start, possibly past 360)."""
+    ordered = np.sort(angles_deg % 360.0)
+    gaps = np.diff(np.concatenate((ordered, ordered[:1] + 360.0)))
+    widest = int(np.argmax(gaps))  # the arc starts after the widest gap
+    start = float(ordered[(widest + 1) % len(ordered)])
+    end = float(ordered[widest]) + (360.0 if widest + 1 < len(ordered) else 0.0)
+    return start, end
 
 
 def tube_lines(
@@ -88,16 +129,11 @@ def draw_plan(
     ax.plot(centre[:, 0], centre[:, 1], color="black", linewidth=1.0, label="curve")
     ax.plot(upper[:, 0], upper[:, 1], color="0.45", linewidth=0.7, linestyle="--", label="g* = C + εN")
     ax.plot(lower[:, 0], lower[:, 1], color="0.45", linewidth=0.7, linestyle=":", label="g** = C − εN")
-    angles = plan.settings.sector_angles_deg()
-    for j in range(1, plan.settings.sectors + 1):
-        mask = plan.sectors == j
-        if not mask.any():
-            continue
+    for mask, colour, label in leg_groups(plan):
         segments = np.stack((plan.starts[mask], plan.ends[mask]), axis=1)
-        colour = _SECTOR_COLOURS[(j - 1) % len(_SECTOR_COLOURS)]
         xs = np.column_stack((segments[:, :, 0], np.full(len(segments), np.nan))).ravel()
         ys = np.column_stack((segments[:, :, 1], np.full(len(segments), np.nan))).ravel()
-        label = f"sector {j} (γ = {angles[j - 1]:g}°)" + (", open-loop plan" if replans is not None else "")
+        label += ", open-loop plan" if replans is not None else ""
         ax.plot(xs, ys, color=colour, linewidth=1.4 if replans is None else 0.9,
                 alpha=1.0 if replans is None else 0.35, label=label)  # fmt: skip
     if executed is not None and len(executed):
@@ -353,13 +389,10 @@ def _inset_of_worst(
     inset.fill(np.concatenate((upper[:, 0], lower[::-1, 0])), np.concatenate((upper[:, 1], lower[::-1, 1])),
                color="#dddddd", alpha=0.6, linewidth=0)  # fmt: skip
     inset.plot(centre[:, 0], centre[:, 1], color="black", linewidth=0.8)
-    for j in range(1, plan.settings.sectors + 1):
-        mask = plan.sectors == j
-        if mask.any():
-            xs = np.column_stack((plan.starts[mask, 0], plan.ends[mask, 0], np.full(mask.sum(), np.nan))).ravel()
-            ys = np.column_stack((plan.starts[mask, 1], plan.ends[mask, 1], np.full(mask.sum(), np.nan))).ravel()
-            inset.plot(xs, ys, color=_SECTOR_COLOURS[(j - 1) % len(_SECTOR_COLOURS)], linewidth=1.2,
-                       alpha=0.35 if faint_plan else 1.0)  # fmt: skip
+    for mask, colour, _ in leg_groups(plan):
+        xs = np.column_stack((plan.starts[mask, 0], plan.ends[mask, 0], np.full(mask.sum(), np.nan))).ravel()
+        ys = np.column_stack((plan.starts[mask, 1], plan.ends[mask, 1], np.full(mask.sum(), np.nan))).ravel()
+        inset.plot(xs, ys, color=colour, linewidth=1.2, alpha=0.35 if faint_plan else 1.0)
     if executed is not None and len(executed) > 1:
         inset.plot(executed[:, 0], executed[:, 1], color="#4b0082", linewidth=0.8, linestyle=(0, (2, 2)))
     if measured is not None and len(measured):

@@ -1,21 +1,27 @@
-"""From legs to segments: each leg becomes timed sector commands from the robot's calibration.
+"""From legs to segments: each leg becomes timed drive commands from the robot's calibration.
 
-duration = length / speed, quantised to the protocol's 1 µs with the rounding error
-carried forward per sector (what one sector's segment lost or gained is made up in that
-sector's next one), so it never accumulates along a job; legs longer than a segment may
+A leg's drive is one sector at the calibration's amplitude, or (plans of pair and steered
+drives) the leg's own two amplitudes of sector j and its neighbour. duration = length / speed,
+the drive's speed by the calibration's law, quantised to the protocol's 1 µs with the rounding
+error carried forward per drive (what one drive's segment lost or gained is made up in that
+drive's next one), so it never accumulates along a job; legs longer than a segment may
 last are split. Segments are produced lazily: a job of 10⁶ segments is never built in
 memory at once. Pure: no I/O.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from firmware_protocol import MAX_AMPLITUDE_V, MAX_FREQUENCY_HZ, MAX_SEGMENT_DURATION_US
 from piezod.errors import ParameterError
 from piezod.physics import MotionLaw
+from piezod.planning.drives import DEFAULT_RATIO_RANGE, DriveMode, DriveSet, drive_mode
 from piezod.planning.plan import Plan
 from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS, check_directions_deg, sector_angles_deg
 from piezod.validation import finite_number
@@ -47,6 +53,13 @@ class Calibration:
     dead_time_us: int = 0  # the board's switching time between segments (time only, no motion)
     direction_deg: tuple[float, ...] | None = None  # one per sector, calibrated; None: the even spread from α
     threshold_v: float = 0.0  # below this amplitude the robot does not move (speed ∝ amplitude above it)
+    #: per pair (j, j + 1): κ_j, the measured speed of the two together over their superposition's;
+    #: None: not calibrated, superposition assumed (κ = 1)
+    pair_gain: tuple[float, ...] | None = None
+    #: per pair: β_j, the measured direction minus the superposition's, degrees; None: 0
+    pair_bias_deg: tuple[float, ...] | None = None
+    #: the ratios of the two amplitudes (next / first) the pair model holds for: those measured
+    pair_ratio_range: tuple[float, float] = DEFAULT_RATIO_RANGE
     speeds: tuple[float, ...] = field(init=False, repr=False)
     law: MotionLaw = field(init=False, repr=False, compare=False)
 
@@ -100,17 +113,47 @@ class Calibration:
             )
         directions = None if self.direction_deg is None else check_directions_deg(self.direction_deg, self.sectors)
         object.__setattr__(self, "direction_deg", directions)
+        for name, low, high in (("pair_gain", 0.0, 10.0), ("pair_bias_deg", -90.0, 90.0)):
+            given = getattr(self, name)
+            if given is None:
+                continue
+            values = tuple(finite_number(v, name, ParameterError) for v in given)
+            if len(values) != self.sectors or not all(low < v < high for v in values):
+                raise ParameterError(
+                    f"{name} needs one value per pair of sectors ({self.sectors}), each above {low:g} and below "
+                    f"{high:g}, not {given!r}",
+                    field=name,
+                )
+            object.__setattr__(self, name, values)
+        ratio_low, ratio_high = (finite_number(r, "pair_ratio_range", ParameterError) for r in self.pair_ratio_range)
+        if not 0 < ratio_low <= 1 <= ratio_high:
+            raise ParameterError(
+                f"pair_ratio_range must be (low, high) with 0 < low ≤ 1 ≤ high, not {self.pair_ratio_range!r}",
+                field="pair_ratio_range",
+            )
+        object.__setattr__(self, "pair_ratio_range", (ratio_low, ratio_high))
         object.__setattr__(self, "speeds", speeds)
         object.__setattr__(self, "frequency_hz", int(frequency))
         object.__setattr__(self, "amplitude_v", round(amplitude, 1))
         law = MotionLaw(self.sectors, self.alpha_deg, speeds, self.reference_amplitude_v,
                         self.reference_frequency_hz, self.resonance_hz, self.quality_factor, threshold,
-                        directions_deg=directions)  # fmt: skip
+                        directions_deg=directions, pair_gain=self.pair_gain,
+                        pair_bias_deg=self.pair_bias_deg)  # fmt: skip
         object.__setattr__(self, "law", law)
 
-    def speed(self, sector: int) -> float:
-        """µm/s of ``sector`` at the excitation used."""
-        return self.law.speed_um_s(sector, self.amplitude_v, self.frequency_hz)
+    def speed(self, sector: int, amplitude_v: float | None = None, next_amplitude_v: float = 0.0) -> float:
+        """µm/s of ``sector`` at the excitation used (or ``amplitude_v``), its neighbour at ``next_amplitude_v``."""
+        amplitude = self.amplitude_v if amplitude_v is None else amplitude_v
+        return math.hypot(*self.law.drive_velocity_um_s(sector, amplitude, next_amplitude_v, self.frequency_hz))
+
+    @property
+    def pairs_calibrated(self) -> bool:
+        """Whether the pair drives were measured (else superposition is assumed)."""
+        return self.pair_gain is not None
+
+    def drive_set(self, mode: DriveMode | str) -> DriveSet:
+        """The drives a plan of ``mode`` may use on this robot at the excitation used."""
+        return DriveSet(drive_mode(mode), self.law, self.amplitude_v, self.frequency_hz, self.pair_ratio_range)
 
     @property
     def directions_deg(self) -> tuple[float, ...]:
@@ -120,13 +163,18 @@ class Calibration:
 
 @dataclass(frozen=True)
 class SegmentSpec:
-    """One segment to send: sector, excitation, duration; and the leg it belongs to."""
+    """One segment to send: sector (and its neighbour's amplitude, for a pair), excitation, duration; its leg."""
 
     sector: int
     amplitude_v: float
     frequency_hz: int
     duration_us: int
     leg: int  # 1-based index of the leg
+    next_amplitude_v: float = 0.0  # > 0: sector j + 1 too, a PAIR_SEGMENT
+
+    @property
+    def paired(self) -> bool:
+        return self.next_amplitude_v > 0
 
 
 @dataclass(frozen=True)
@@ -147,7 +195,41 @@ class SegmentSummary:
 
 
 def check_plan_fits(plan: Plan, calibration: Calibration) -> None:
-    """The plan must be made for this robot: the same sectors, each pointing the same way (to 1e-9°)."""
+    """The plan must be made for this robot: the same sectors, each pointing the same way (to 1e-9°),
+    and each pair leg along the direction its two amplitudes give by the calibration's law (to 1e-6 rad)."""
+    _check_sectors_fit(plan, calibration)
+    if plan.amplitudes_v is not None and plan.paired.any():
+        _check_pair_legs_fit(plan, calibration)
+
+
+def _check_pair_legs_fit(plan: Plan, calibration: Calibration) -> None:
+    amplitudes = plan.amplitudes_v
+    assert amplitudes is not None
+    paired = np.flatnonzero(plan.paired)
+    delta = plan.ends[paired] - plan.starts[paired]
+    length = np.hypot(delta[:, 0], delta[:, 1])
+    keys = np.column_stack((plan.sectors[paired], amplitudes[paired]))
+    drives, which = np.unique(keys, axis=0, return_inverse=True)
+    velocity = np.array(
+        [calibration.law.drive_velocity_um_s(int(j), a, b, calibration.frequency_hz) for j, a, b in drives]
+    )[which.ravel()]
+    speed = np.hypot(velocity[:, 0], velocity[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sine = (delta[:, 0] * velocity[:, 1] - delta[:, 1] * velocity[:, 0]) / (length * speed)
+        cosine = (delta[:, 0] * velocity[:, 0] + delta[:, 1] * velocity[:, 1]) / (length * speed)
+    wrong = (length > 1e-9 * plan.settings.epsilon) & ((np.abs(sine) > 1e-6) | (cosine <= 0) | (speed <= 0))
+    if wrong.any():
+        i = int(paired[np.argmax(wrong)])
+        j, a, b = int(plan.sectors[i]), float(amplitudes[i, 0]), float(amplitudes[i, 1])
+        raise ParameterError(
+            f"leg {i + 1} drives sectors {j} and {calibration.law.next_sector(j)} at {a:.1f} and {b:.1f} V, but by "
+            "the robot's calibration that does not move it along the leg: the plan was made for other pair "
+            "drives; plan it again",
+            field="drives",
+        )
+
+
+def _check_sectors_fit(plan: Plan, calibration: Calibration) -> None:
     s = plan.settings
     if s.sectors != calibration.sectors:
         raise ParameterError(
@@ -180,28 +262,39 @@ def leg_segments(
     lengths_um: Sequence[float] | Iterable[float],
     calibration: Calibration,
     short_legs: list[ShortLeg] | None = None,
+    amplitudes_v: Iterable[Sequence[float]] | None = None,
 ) -> Iterator[SegmentSpec]:
-    """Segments for legs ``(sector, length)``, lazily, with the rounding error carried per sector.
+    """Segments for legs ``(sector, length)``, lazily, with the rounding error carried per drive.
 
-    A leg shorter than the minimum duration gives no segment: it is appended to
-    ``short_legs`` (when given) and its time carried, so the next leg of that sector makes
-    it up if it can.
+    ``amplitudes_v``: per leg, sector j's amplitude and its neighbour's (0: alone); by default
+    every leg is its sector alone at the calibration's amplitude. A leg shorter than the minimum
+    duration gives no segment: it is appended to ``short_legs`` (when given) and its time
+    carried, so the next leg of that drive makes it up if it can.
     """
-    carry = [0.0] * (calibration.sectors + 1)  # µs owed to (positive) or by each sector
+    carry: dict[tuple[int, float, float], float] = {}  # µs owed to (positive) or by each drive
+    speeds: dict[tuple[int, float, float], float] = {}
     max_us = calibration.max_duration_us
-    for index, (sector, length) in enumerate(zip(sectors, lengths_um, strict=True), start=1):
-        sector = int(sector)
-        exact_us = length / calibration.speed(sector) * 1e6 + carry[sector]
+    single = (calibration.amplitude_v, 0.0)
+    legs = zip(
+        sectors, lengths_um, amplitudes_v if amplitudes_v is not None else itertools.repeat(single), strict=False
+    )
+    for index, (sector, length, (amplitude, next_amplitude)) in enumerate(legs, start=1):
+        drive = (int(sector), float(amplitude), float(next_amplitude))
+        speed = speeds.get(drive)
+        if speed is None:
+            speed = speeds[drive] = calibration.speed(*drive)
+        owed = carry.get(drive, 0.0)
+        exact_us = length / speed * 1e6 + owed
         if exact_us < calibration.min_duration_us - 0.5:
             if short_legs is not None:
-                short_legs.append(ShortLeg(index, float(length), exact_us - carry[sector]))
-            carry[sector] = exact_us
+                short_legs.append(ShortLeg(index, float(length), exact_us - owed))
+            carry[drive] = exact_us
             continue
         total = round(exact_us)
-        carry[sector] = exact_us - total
+        carry[drive] = exact_us - total
         for duration in split_duration_us(total, max_us, pieces=max(1, math.ceil(exact_us / max_us))):
             if duration >= 1:
-                yield SegmentSpec(sector, calibration.amplitude_v, calibration.frequency_hz, duration, index)
+                yield SegmentSpec(drive[0], drive[1], calibration.frequency_hz, duration, index, drive[2])
 
 
 def split_duration_us(total_us: int, max_us: int, *, pieces: int | None = None) -> list[int]:
@@ -216,7 +309,7 @@ def plan_segments(
 ) -> Iterator[SegmentSpec]:
     """The segments of a plan, lazily."""
     check_plan_fits(plan, calibration)
-    return leg_segments(plan.sectors, plan.lengths, calibration, short_legs)
+    return leg_segments(plan.sectors, plan.lengths, calibration, short_legs, plan.amplitudes_v)
 
 
 def summarise(
@@ -238,5 +331,7 @@ def summarise(
 
 def dead_reckon(position_um: tuple[float, float], spec: SegmentSpec, calibration: Calibration) -> tuple[float, float]:
     """Where the robot should be after ``spec``, by the calibration: an estimate, not a measurement."""
-    dx, dy = calibration.law.displacement_um(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us)
+    dx, dy = calibration.law.displacement_um(
+        spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, spec.next_amplitude_v
+    )
     return position_um[0] + dx, position_um[1] + dy

@@ -88,6 +88,10 @@ def test_plan_segments_checks_the_plan_was_made_for_this_robot() -> None:
         ({"direction_deg": (0.0, 10.0, 20.0)}, "one half-plane"),
         ({"direction_deg": (0.0, 120.0)}, "2 directions given for 3 sectors"),
         ({"direction_deg": (0.0, math.nan, 240.0)}, "sector 2's direction must be finite"),
+        ({"pair_gain": (1.0, 0.9)}, "pair_gain needs one value per pair of sectors"),
+        ({"pair_gain": (1.0, 0.0, 1.0)}, "each above 0 and below 10"),
+        ({"pair_bias_deg": (0.0, 95.0, 0.0)}, "pair_bias_deg needs one value per pair"),
+        ({"pair_ratio_range": (2.0, 4.0)}, "0 < low ≤ 1 ≤ high"),
     ],
 )
 def test_bad_calibrations_are_named(options: dict[str, object], message: str) -> None:
@@ -131,3 +135,32 @@ def test_plan_fits_only_the_directions_it_was_made_for() -> None:
         plan_segments(made_for_robot, Calibration(direction_deg=(0.0, 123.6, 237.3)))
     with pytest.raises(ParameterError, match="3 sectors but the robot has 4"):
         plan_segments(made_for_robot, Calibration(sectors=4, direction_deg=(0.0, 90.0, 180.0, 270.0)))
+
+
+# --- pair and steered drives ---------------------------------------------------------------------------------
+
+
+def test_pair_legs_become_pair_segments_at_their_drives_speed() -> None:
+    calibration = Calibration(speed_um_s=(100.0,), pair_gain=(0.5, 1.0, 1.0), pair_bias_deg=(0.0, 0.0, 0.0))
+    # sector 1 with sector 2 at equal amplitudes: |u_1 + u_2| = 1 at 120°, times κ = 0.5: 50 µm/s
+    assert calibration.speed(1, 40.0, 40.0) == pytest.approx(50.0)
+    assert calibration.speed(2, 40.0, 40.0) == pytest.approx(100.0)
+    specs = list(leg_segments([1, 1, 2], [1.0, 1.0, 1.0], calibration, amplitudes_v=[(40.0, 0.0), (40.0, 40.0),
+                                                                                      (20.0, 40.0)]))  # fmt: skip
+    assert [(s.sector, s.amplitude_v, s.next_amplitude_v) for s in specs] == [
+        (1, 40.0, 0.0), (1, 40.0, 40.0), (2, 20.0, 40.0),
+    ]  # fmt: skip
+    assert [s.paired for s in specs] == [False, True, True]
+    assert specs[0].duration_us == 10_000 and specs[1].duration_us == 20_000
+    assert specs[2].duration_us == round(1e6 / calibration.speed(2, 20.0, 40.0))
+
+
+def test_a_steered_plan_dead_reckons_to_its_end() -> None:
+    calibration = Calibration(speed_um_s=(200.0,), threshold_v=5.0, pair_gain=(0.85,) * 3, pair_bias_deg=(3.0,) * 3)
+    plan = plan_switching_legs(FunctionCurve("sin(x)", -3.0, 3.0), epsilon=0.1, alpha_deg=0.0,
+                               drives=calibration.drive_set("steered"))  # fmt: skip
+    assert plan.paired.any() and plan.start_point is not None and plan.end_point is not None
+    summary = summarise(plan_segments(plan, calibration), calibration, plan.start_point)
+    # each drive's rounding to whole µs is carried: the end is off by less than half a µs of motion per drive
+    drives = {(int(j), *map(float, a)) for j, a in zip(plan.sectors, plan.amplitudes_v, strict=True)}  # type: ignore[arg-type]
+    assert math.dist(summary.end_um, plan.end_point) <= 0.5e-6 * 200.0 * len(drives)

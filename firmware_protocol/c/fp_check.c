@@ -35,15 +35,28 @@
 #include "piezod_protocol.h"
 
 #define MAX_FIELDS 7
+/* every wire type, then the variant PZ_TYPE_PAIR_SEGMENT */
+#define SLOTS (PZ_TYPE_COUNT + 1)
 
-static const char *const TYPE_NAMES[PZ_TYPE_COUNT] = {
+static int slot_of(uint8_t code)
+{
+    return code == PZ_TYPE_PAIR_SEGMENT ? PZ_TYPE_COUNT : code;
+}
+
+static uint8_t code_of(int slot)
+{
+    return slot == PZ_TYPE_COUNT ? PZ_TYPE_PAIR_SEGMENT : (uint8_t)slot;
+}
+
+/* the names of messages.py (Message.NAME), by slot */
+static const char *const TYPE_NAMES[SLOTS] = {
     "ESTOP", "FAULT", "STOP", "HOLD", "NACK", "ACK", "SEGMENT", "RESUME", "START",
     "CLEAR_FAULT", "HEARTBEAT", "STATUS", "POSITION", "GET_STATUS", "GET_INFO", "INFO", "LIMITS",
-    "TRUNCATE",
+    "TRUNCATE", "PAIR_FREQUENCY", "PAIR_SEGMENT",
 };
 
-/* field names of messages.py, in layout order */
-static const char *const FIELD_NAMES[PZ_TYPE_COUNT][MAX_FIELDS] = {
+/* field names of messages.py, in layout order, by slot */
+static const char *const FIELD_NAMES[SLOTS][MAX_FIELDS] = {
     {"counter"},
     {"code", "active", "seq", "boot_id", "counter"},
     {"command"},
@@ -63,12 +76,14 @@ static const char *const FIELD_NAMES[PZ_TYPE_COUNT][MAX_FIELDS] = {
      "boot_id"},
     {"max_amplitude_v", "min_frequency_hz", "max_frequency_hz", "queue_capacity", "watchdog_ms"},
     {"command", "from_seq"},
+    {"command", "frequency_hz"},
+    {"seq", "variant", "sector", "amplitude_v", "next_amplitude_v", "duration_us"},
 };
 
-static int field_count(int type)
+static int field_count(uint8_t code)
 {
     int n = 0;
-    while (n < MAX_FIELDS && FIELD_NAMES[type][n] != NULL)
+    while (n < MAX_FIELDS && FIELD_NAMES[slot_of(code)][n] != NULL)
         n++;
     return n;
 }
@@ -119,6 +134,12 @@ static void get_raw(const pz_message *m, long long v[MAX_FIELDS])
         v[2] = m->u.limits.max_frequency_hz; v[3] = m->u.limits.queue_capacity; v[4] = m->u.limits.watchdog_ms;
         break;
     case PZ_TYPE_TRUNCATE: v[0] = m->u.truncate.command; v[1] = m->u.truncate.from_seq; break;
+    case PZ_TYPE_PAIR_FREQUENCY: v[0] = m->u.pair_frequency.command; v[1] = m->u.pair_frequency.frequency_hz; break;
+    case PZ_TYPE_PAIR_SEGMENT:
+        v[0] = m->u.pair_segment.seq; v[1] = m->u.pair_segment.variant; v[2] = m->u.pair_segment.sector;
+        v[3] = m->u.pair_segment.amplitude_dv; v[4] = m->u.pair_segment.next_amplitude_dv;
+        v[5] = m->u.pair_segment.duration_us;
+        break;
     default: break;
     }
 }
@@ -178,6 +199,14 @@ static void set_raw(pz_message *m, const long long v[MAX_FIELDS])
         m->u.limits.watchdog_ms = (uint16_t)v[4];
         break;
     case PZ_TYPE_TRUNCATE: m->u.truncate.command = (uint8_t)v[0]; m->u.truncate.from_seq = (uint16_t)v[1]; break;
+    case PZ_TYPE_PAIR_FREQUENCY:
+        m->u.pair_frequency.command = (uint8_t)v[0]; m->u.pair_frequency.frequency_hz = (uint32_t)v[1];
+        break;
+    case PZ_TYPE_PAIR_SEGMENT:
+        m->u.pair_segment.seq = (uint16_t)v[0]; m->u.pair_segment.variant = (uint8_t)v[1];
+        m->u.pair_segment.sector = (uint8_t)v[2]; m->u.pair_segment.amplitude_dv = (uint16_t)v[3];
+        m->u.pair_segment.next_amplitude_dv = (uint16_t)v[4]; m->u.pair_segment.duration_us = (uint32_t)v[5];
+        break;
     default: break;
     }
 }
@@ -213,10 +242,10 @@ static void put_message(line_buf *b, uint8_t node, const pz_message *m)
     long long v[MAX_FIELDS];
     int i, n = field_count(m->type);
     get_raw(m, v);
-    sprintf(tmp, "OK %s node=%u", TYPE_NAMES[m->type], (unsigned)node);
+    sprintf(tmp, "OK %s node=%u", TYPE_NAMES[slot_of(m->type)], (unsigned)node);
     put(b, tmp);
     for (i = 0; i < n; i++) {
-        sprintf(tmp, " %s=%lld", FIELD_NAMES[m->type][i], v[i]);
+        sprintf(tmp, " %s=%lld", FIELD_NAMES[slot_of(m->type)][i], v[i]);
         put(b, tmp);
     }
 }
@@ -366,7 +395,8 @@ static void cmd_encode(line_buf *b, char **tok, int ntok)
 {
     long long v[MAX_FIELDS], back[MAX_FIELDS], node;
     int given[MAX_FIELDS] = {0};
-    int type, n, i, k, rc, slen, ok;
+    int slot, n, i, k, rc, slen, ok;
+    uint8_t type;
     pz_message m;
     uint16_t id;
     uint8_t data[PZ_CAN_MAX_DLC], dlc, frame[PZ_SERIAL_MAX_ENCODED];
@@ -375,12 +405,13 @@ static void cmd_encode(line_buf *b, char **tok, int ntok)
         put(b, "BAD usage: encode <TYPE_NAME> <node> <field>=<raw> ...");
         return;
     }
-    for (type = 0; type < PZ_TYPE_COUNT && strcmp(tok[1], TYPE_NAMES[type]) != 0; type++)
+    for (slot = 0; slot < SLOTS && strcmp(tok[1], TYPE_NAMES[slot]) != 0; slot++)
         ;
-    if (type == PZ_TYPE_COUNT) {
+    if (slot == SLOTS) {
         put(b, "BAD unknown message name");
         return;
     }
+    type = code_of(slot);
     n = field_count(type);
     for (k = 3; k < ntok; k++) {
         char *eq = strchr(tok[k], '=');
@@ -389,7 +420,7 @@ static void cmd_encode(line_buf *b, char **tok, int ntok)
             return;
         }
         *eq = '\0';
-        for (i = 0; i < n && strcmp(tok[k], FIELD_NAMES[type][i]) != 0; i++)
+        for (i = 0; i < n && strcmp(tok[k], FIELD_NAMES[slot][i]) != 0; i++)
             ;
         if (i == n || given[i] || !parse_ll(eq + 1, &v[i])) {
             put(b, "BAD unknown, repeated or non-integer field");
@@ -408,7 +439,7 @@ static void cmd_encode(line_buf *b, char **tok, int ntok)
         return;
     }
     memset(&m, 0, sizeof m);
-    m.type = (uint8_t)type;
+    m.type = type;
     /* every member is at most 32 bits: a value no member holds is out of every field's range */
     ok = 1;
     for (i = 0; i < n; i++)

@@ -134,16 +134,30 @@ static const pz_field TRUNCATE_FIELDS[] = {
     PZ_FIELD(truncate.command, 0, 8, 0, PZ_ONES(8)),
     PZ_FIELD(truncate.from_seq, 8, PZ_SEQ_BITS, 0, PZ_ONES(PZ_SEQ_BITS)),
 };
+/* SEGMENT's variant: its sector field (bits 13-16) is the variant marker, here always 0 */
+static const pz_field PAIR_SEGMENT_FIELDS[] = {
+    PZ_FIELD(pair_segment.seq, 0, PZ_SEQ_BITS, 0, PZ_ONES(PZ_SEQ_BITS)),
+    PZ_FIELD(pair_segment.variant, 13, 4, 0, 0),
+    PZ_FIELD(pair_segment.sector, 17, 4, 1, PZ_ONES(4)),
+    PZ_FIELD(pair_segment.amplitude_dv, 21, 10, 0, PZ_ONES(10)),
+    PZ_FIELD(pair_segment.next_amplitude_dv, 31, 10, 0, PZ_ONES(10)),
+    PZ_FIELD(pair_segment.duration_us, 41, 20, 1, PZ_ONES(20)),
+};
+static const pz_field PAIR_FREQUENCY_FIELDS[] = {
+    PZ_FIELD(pair_frequency.command, 0, 8, 0, PZ_ONES(8)),
+    PZ_FIELD(pair_frequency.frequency_hz, 8, 17, 1, PZ_ONES(17)),
+};
 
 /* Bit t set: type t is sent by the host, so node 31 (broadcast) is allowed for it. */
 #define PZ_HOST_TO_BOARD_TYPES                                                                       \
     ((1ul << PZ_TYPE_ESTOP) | (1ul << PZ_TYPE_STOP) | (1ul << PZ_TYPE_HOLD) |                      \
      (1ul << PZ_TYPE_SEGMENT) | (1ul << PZ_TYPE_RESUME) | (1ul << PZ_TYPE_START) |                \
      (1ul << PZ_TYPE_CLEAR_FAULT) | (1ul << PZ_TYPE_HEARTBEAT) | (1ul << PZ_TYPE_GET_STATUS) |     \
-     (1ul << PZ_TYPE_GET_INFO) | (1ul << PZ_TYPE_TRUNCATE))
+     (1ul << PZ_TYPE_GET_INFO) | (1ul << PZ_TYPE_TRUNCATE) | (1ul << PZ_TYPE_PAIR_FREQUENCY))
 
-/* The layout of `type` and its field count, or NULL for an unknown type. A switch rather
- * than a table of pointers keeps every constant in read-only memory, relocations or not. */
+/* The layout of `type` (a wire type or PZ_TYPE_PAIR_SEGMENT) and its field count, or NULL for an
+ * unknown type. A switch rather than a table of pointers keeps every constant in read-only memory,
+ * relocations or not. */
 static const pz_field *layout_of(uint8_t type, size_t *count)
 {
 #define PZ_LAYOUT(code, fields)                                                                    \
@@ -169,6 +183,8 @@ static const pz_field *layout_of(uint8_t type, size_t *count)
         PZ_LAYOUT(PZ_TYPE_INFO, INFO_FIELDS);
         PZ_LAYOUT(PZ_TYPE_LIMITS, LIMITS_FIELDS);
         PZ_LAYOUT(PZ_TYPE_TRUNCATE, TRUNCATE_FIELDS);
+        PZ_LAYOUT(PZ_TYPE_PAIR_FREQUENCY, PAIR_FREQUENCY_FIELDS);
+        PZ_LAYOUT(PZ_TYPE_PAIR_SEGMENT, PAIR_SEGMENT_FIELDS);
     default:
         *count = 0;
         return NULL;
@@ -198,9 +214,21 @@ int pz_message_dlc(uint8_t type)
 
 int pz_is_host_to_board(uint8_t type)
 {
-    if (type >= PZ_TYPE_COUNT)
+    if (type >= PZ_TYPE_COUNT && type != PZ_TYPE_PAIR_SEGMENT)
         return PZ_ERR_UNKNOWN_TYPE;
-    return (int)((PZ_HOST_TO_BOARD_TYPES >> type) & 1u);
+    return (int)((PZ_HOST_TO_BOARD_TYPES >> PZ_WIRE_TYPE(type)) & 1u);
+}
+
+/* The message code of a received frame of wire type `type`: SEGMENT's sector field (bits 13-16)
+ * tells its variants apart, 0 being a PAIR_SEGMENT. Missing bytes read as 0, as in Python; a
+ * payload that short fails the length check of either variant alike. */
+static uint8_t message_code(uint8_t type, const uint8_t *data, size_t len)
+{
+    unsigned marker;
+    if (type != PZ_TYPE_SEGMENT)
+        return type;
+    marker = (len > 1u ? (unsigned)data[1] >> 5 : 0u) | (len > 2u ? ((unsigned)data[2] & 1u) << 3 : 0u);
+    return marker == 0u ? PZ_TYPE_PAIR_SEGMENT : PZ_TYPE_SEGMENT;
 }
 
 /* --- members and payloads -------------------------------------------------------------------------- */
@@ -275,8 +303,8 @@ static int encode_payload(const pz_message *msg, uint8_t data[PZ_CAN_MAX_DLC], u
     return PZ_OK;
 }
 
-/* Unpack and check the payload of a known type; *out is written only if all of it is valid,
- * so a rejected frame never leaves a half-decoded message behind. */
+/* Unpack and check the payload of a known message code; *out is written only if all of it is
+ * valid, so a rejected frame never leaves a half-decoded message behind. */
 static int decode_payload(uint8_t type, const uint8_t *data, size_t len, pz_message *out)
 {
     size_t count, i;
@@ -322,7 +350,7 @@ static int check_node(uint8_t type, uint8_t node)
 
 uint16_t pz_can_id(uint8_t type, uint8_t node)
 {
-    return (uint16_t)(((unsigned)type << PZ_NODE_BITS) | node);
+    return (uint16_t)(((unsigned)PZ_WIRE_TYPE(type) << PZ_NODE_BITS) | node);
 }
 
 int pz_can_encode(const pz_message *msg, uint8_t node, uint16_t *id, uint8_t data[PZ_CAN_MAX_DLC],
@@ -351,8 +379,9 @@ int pz_can_decode(uint32_t id, const uint8_t *data, size_t dlc, uint8_t *node, p
         return PZ_ERR_BAD_ID;
     type = (uint8_t)(id >> PZ_NODE_BITS);
     from = (uint8_t)(id & PZ_NODE_MASK);
-    if (pz_is_host_to_board(type) < 0)
+    if (type >= PZ_TYPE_COUNT)
         return PZ_ERR_UNKNOWN_TYPE;
+    type = message_code(type, data, dlc);
     rc = check_node(type, from);
     if (rc != PZ_OK)
         return rc;
@@ -396,7 +425,7 @@ int pz_serial_encode(const pz_message *msg, uint8_t node, uint8_t *buf, size_t c
     rc = check_node(msg->type, node);
     if (rc != PZ_OK)
         return rc;
-    frame[0] = msg->type;
+    frame[0] = PZ_WIRE_TYPE(msg->type);
     frame[1] = node;
     memcpy(frame + 2, payload, dlc);
     len = 2u + dlc;
@@ -460,8 +489,9 @@ int pz_serial_decode_frame(const uint8_t *stuffed, size_t len, uint8_t *node, pz
         return PZ_ERR_CRC;
     type = frame[0];
     from = frame[1];
-    if (pz_is_host_to_board(type) < 0)
+    if (type >= PZ_TYPE_COUNT) /* PZ_TYPE_PAIR_SEGMENT included: it is not a wire type */
         return PZ_ERR_UNKNOWN_TYPE;
+    type = message_code(type, frame + 2, n - 2u);
     rc = check_node(type, from);
     if (rc != PZ_OK)
         return rc;

@@ -1,6 +1,6 @@
 /*
  * piezod_protocol.h - C99 reference codec for the board side of the piezod
- * host <-> driver-board frame protocol, version 1.1.
+ * host <-> driver-board frame protocol, version 1.2.
  *
  * The Python package firmware_protocol (messages.py, can_codec.py,
  * serial_framing.py) is the specification; this codec accepts and rejects
@@ -27,7 +27,7 @@ extern "C" {
 /* --- protocol constants ------------------------------------------------------------------------ */
 
 #define PZ_PROTOCOL_MAJOR 1
-#define PZ_PROTOCOL_MINOR 1
+#define PZ_PROTOCOL_MINOR 2
 
 #define PZ_NODE_BITS 5
 #define PZ_NODE_MASK 0x1Fu
@@ -70,7 +70,15 @@ extern "C" {
 #define PZ_TYPE_INFO 0x0F
 #define PZ_TYPE_LIMITS 0x10
 #define PZ_TYPE_TRUNCATE 0x11 /* since 1.1: a 1.0 board drops it as unknown */
-#define PZ_TYPE_COUNT 18 /* types are 0 .. PZ_TYPE_COUNT - 1; anything else is unknown */
+#define PZ_TYPE_PAIR_FREQUENCY 0x12 /* since 1.2: a 1.0 or 1.1 board drops it as unknown */
+#define PZ_TYPE_COUNT 19 /* types are 0 .. PZ_TYPE_COUNT - 1; anything else is unknown */
+
+/* Since 1.2 SEGMENT has a variant: with its sector field (bits 13-16) 0 it is a PAIR_SEGMENT, which a
+ * 1.0 or 1.1 board drops as a SEGMENT out of range. pz_message.type names the variant with a code that
+ * is not a wire type: PZ_TYPE_PAIR_SEGMENT, sent and received as type PZ_WIRE_TYPE(code) = 0x06. The
+ * decoders pick the variant from the payload; the encoders put the wire type in the frame. */
+#define PZ_TYPE_PAIR_SEGMENT 0x46
+#define PZ_WIRE_TYPE(code) ((uint8_t)((code) & 0x3Fu))
 
 /* --- enumerations (messages.py: BoardState, FaultCode, Faults, NackReason) ---------------------- */
 
@@ -130,6 +138,16 @@ typedef struct {
     uint32_t duration_us;  /* 1 .. 1048575, 1 us steps */
 } pz_segment;
 
+/* since 1.2: two neighbouring sectors at once, at the pair frequency the board had when it received it */
+typedef struct {
+    uint16_t seq;               /* 13 bits, shared with single segments */
+    uint8_t variant;            /* always 0: SEGMENT's sector field, which marks this variant */
+    uint8_t sector;             /* 1 .. 15, the first sector j; the second is j + 1, or 1 after INFO.sectors */
+    uint16_t amplitude_dv;      /* 0 .. 1023, sector j's amplitude, 0.1 V steps */
+    uint16_t next_amplitude_dv; /* 0 .. 1023, the second sector's amplitude, 0.1 V steps */
+    uint32_t duration_us;       /* 1 .. 1048575, 1 us steps */
+} pz_pair_segment;
+
 typedef struct { uint8_t counter; } pz_estop;
 typedef struct { uint8_t command; } pz_stop;
 typedef struct { uint8_t command; } pz_hold;
@@ -151,6 +169,13 @@ typedef struct {
     uint8_t command;
     uint16_t from_seq; /* 13 bits */
 } pz_truncate;
+
+/* since 1.2: a state command that sets the frequency of every PAIR_SEGMENT received from now on;
+ * none is set after reset, and a PAIR_SEGMENT received without one is refused (NACK BAD_VALUE) */
+typedef struct {
+    uint8_t command;
+    uint32_t frequency_hz; /* 1 .. 131071, 1 Hz steps */
+} pz_pair_frequency;
 
 /* board to host */
 
@@ -209,7 +234,7 @@ typedef struct {
     uint16_t watchdog_ms;      /* 1 .. 4095 */
 } pz_limits;
 
-/* The tagged union: `type` (PZ_TYPE_*) says which member of `u` is valid. */
+/* The tagged union: `type` (PZ_TYPE_*, PZ_TYPE_PAIR_SEGMENT included) says which member of `u` is valid. */
 typedef struct {
     uint8_t type;
     union {
@@ -231,21 +256,23 @@ typedef struct {
         pz_info info;
         pz_limits limits;
         pz_truncate truncate;
+        pz_pair_segment pair_segment;
+        pz_pair_frequency pair_frequency;
     } u;
 } pz_message;
 
 /* --- message metadata ---------------------------------------------------------------------------- */
 
-/* The fixed data length (CAN DLC) of `type`, or PZ_ERR_UNKNOWN_TYPE. */
+/* The fixed data length (CAN DLC) of `type` (a wire type or PZ_TYPE_PAIR_SEGMENT), or PZ_ERR_UNKNOWN_TYPE. */
 int pz_message_dlc(uint8_t type);
 
-/* 1 if `type` is sent by the host (and so may be broadcast to node 31), 0 if by a board,
- * PZ_ERR_UNKNOWN_TYPE if no such type. */
+/* 1 if `type` (a wire type or PZ_TYPE_PAIR_SEGMENT) is sent by the host (and so may be broadcast to
+ * node 31), 0 if by a board, PZ_ERR_UNKNOWN_TYPE if no such type. */
 int pz_is_host_to_board(uint8_t type);
 
 /* --- CAN ------------------------------------------------------------------------------------------ */
 
-/* The 11-bit identifier type << 5 | node; no checks, the encoder does those. */
+/* The 11-bit identifier PZ_WIRE_TYPE(type) << 5 | node; no checks, the encoder does those. */
 uint16_t pz_can_id(uint8_t type, uint8_t node);
 
 /* Encode `msg` for `node` into *id, data[0 .. *dlc - 1] (unused bytes of data[8] are zeroed).

@@ -76,12 +76,16 @@ def leg_rows(plan: Plan) -> Callable[[int, int], list[dict[str, Any]]]:
         sectors = plan.sectors[start:stop].tolist()
         starts = plan.starts[start:stop].tolist()
         ends = plan.ends[start:stop].tolist()
-        return [
+        out = [
             {"i": start + k + 1, "sector": sector, "start": a, "end": b, "length": length}
             for k, (sector, a, b, length) in enumerate(
                 zip(sectors, starts, ends, lengths[start:stop].tolist(), strict=True)
             )
         ]
+        if plan.amplitudes_v is not None:  # pair and steered drives: each leg's two amplitudes
+            for row, (first, second) in zip(out, plan.amplitudes_v[start:stop].tolist(), strict=True):
+                row["amplitude_v"], row["next_amplitude_v"] = first, second
+        return out
 
     return rows
 

@@ -160,10 +160,16 @@ class JobListOut(BaseModel):
 
 class LegOut(BaseModel):
     i: int
-    sector: int
+    sector: int = Field(description="the sector j that drives it (with j + 1 for a pair drive)")
     start: list[float]
     end: list[float]
     length: float
+    amplitude_v: float | None = Field(
+        default=None, description="pair and steered plans: sector j's amplitude (single plans: the robot's)"
+    )
+    next_amplitude_v: float | None = Field(
+        default=None, description="pair and steered plans: sector j + 1's amplitude, 0 for a leg of j alone"
+    )
 
 
 class PlanOut(BaseModel):
@@ -175,6 +181,8 @@ class PlanOut(BaseModel):
     alpha_deg: float
     sectors: int
     sector_angles_deg: list[float] = Field(description="where each sector points: from α, or as calibrated")
+    drives: Literal["single", "pairs", "steered"] = Field(description="the drives the plan uses")
+    pair_legs: int = Field(description="legs that drive two sectors at once")
     length_um: float
     segments: int | None
     estimated_duration_s: float | None
@@ -211,7 +219,10 @@ class CurveRunOut(BaseModel):
 class LegRunOut(BaseModel):
     first_leg: int = Field(description="the 1-based number of the first leg of this run")
     points_um: list[list[float]] = Field(description="its vertices: where the first leg starts, then leg ends")
-    sectors: list[int] = Field(description="the sector of the leg ending at each vertex after the first")
+    sectors: list[int] = Field(
+        description="the drive of the leg ending at each vertex after the first: its sector j alone (1 … m), or, in "
+        "plans of pair and steered drives, m + j for sectors j and j + 1 together (names: drive_labels)"
+    )
 
 
 class GeometryOut(BaseModel):
@@ -226,6 +237,9 @@ class GeometryOut(BaseModel):
     decimated: bool = Field(description="legs shorter than a pixel (window / max_points) were merged")
     legs: list[LegRunOut]
     sector_angles_deg: list[float] | None = Field(description="where each sector points, as planned")
+    drive_labels: list[str] | None = Field(
+        default=None, description="pair and steered plans: the names of drives 1 … 2m (legs' sectors)"
+    )
 
 
 class MeasuredPositionOut(BaseModel):
@@ -307,6 +321,16 @@ class CalibrationOut(BaseModel):
     min_duration_us: int
     max_duration_us: int
     dead_time_us: int
+    pair_gain: list[float] | None = Field(
+        default=None, description="per pair (j, j+1): κ, its speed over the two sectors' sum; null: not calibrated"
+    )
+    pair_bias_deg: list[float] | None = Field(default=None, description="per pair: β, its direction minus the sum's")
+    pair_ratio_range: list[float] = Field(
+        default=[0.25, 4.0], description="the ratios of a pair's amplitudes (next / first) steered drives may use"
+    )
+    pair_fit: list[dict[str, Any]] | None = Field(
+        default=None, description="a measured calibration's pair fits: κ, β, their uncertainties and residuals"
+    )
 
 
 class StoredCalibrationOut(BaseModel):

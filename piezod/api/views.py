@@ -194,6 +194,10 @@ def calibration_out(c: Calibration, measured: StoredCalibration | None = None) -
         min_duration_us=c.min_duration_us,
         max_duration_us=c.max_duration_us,
         dead_time_us=c.dead_time_us,
+        pair_gain=list(c.pair_gain) if c.pair_gain is not None else None,
+        pair_bias_deg=list(c.pair_bias_deg) if c.pair_bias_deg is not None else None,
+        pair_ratio_range=list(c.pair_ratio_range),
+        pair_fit=measured.document.get("fit", {}).get("pairs") or None if measured is not None else None,
     )
 
 
@@ -209,6 +213,8 @@ def plan_out(plan: Plan, summary: dict[str, Any]) -> PlanOut:
         alpha_deg=s.alpha_deg,
         sectors=s.sectors,
         sector_angles_deg=list(s.sector_angles_deg()),
+        drives=s.drives,  # type: ignore[arg-type]
+        pair_legs=int(plan.paired.sum()),
         length_um=plan.total_length,
         segments=summary.get("segments"),
         estimated_duration_s=summary.get("duration_s"),

@@ -240,6 +240,10 @@ def format_job(job: JobOut) -> str:
             f"{plan.get('length_um', 0):.6g} µm, {plan.get('segments')} segments, "
             f"from {_point(plan.get('start_um'))} to {_point(plan.get('expected_end_um'))} µm"
         )
+        if plan.get("drives", "single") != "single":
+            lines.append(
+                f"drives:    {plan['drives']}: {plan.get('pair_legs', 0)} of the legs drive two sectors at once"
+            )
         if plan.get("short_leg_count"):
             lines.append(f"warning:   {plan['short_leg_count']} legs are shorter than the shortest segment")
     else:
@@ -343,6 +347,18 @@ def format_calibration(robot: RobotOut) -> str:
         dsig = f" ± {c['direction_sigma_deg'][j]:.2f}" if c["direction_sigma_deg"] else ""
         ssig = f" ± {c['speed_sigma_um_s'][j]:.1f}" if c["speed_sigma_um_s"] else ""
         lines.append(f"  sector {j + 1}: {direction:7.2f}°{dsig}, {speed:.1f}{ssig} µm/s at the reference excitation")
+    gains, biases = c.get("pair_gain"), c.get("pair_bias_deg")
+    m = c["sectors"]
+    if gains is None or biases is None:
+        lines.append("  pairs: not calibrated (two sectors' velocities are taken to add up)")
+    else:
+        fits = {f["sector"]: f for f in c.get("pair_fit") or []}
+        low, high = c.get("pair_ratio_range", [0.25, 4.0])
+        for j in range(m):
+            fit = fits.get(j + 1)
+            how = f", fits its moves to {fit['direction_residual_rms_deg']:.2f}° rms" if fit else ""
+            lines.append(f"  sectors {j + 1}+{(j + 1) % m + 1}: κ {gains[j]:.3f}, β {biases[j]:+.2f}°{how}")
+        lines.append(f"  steered between ratios {low:g} and {high:g} of the two amplitudes")
     return "\n".join(lines)
 
 

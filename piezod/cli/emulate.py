@@ -52,7 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     board.add_argument("--max-amplitude", type=float, default=60.0, help="largest amplitude accepted, V (default 60)")
     board.add_argument(
         "--protocol-minor", type=int, default=PROTOCOL_VERSION[1], choices=range(PROTOCOL_VERSION[1] + 1),
-        help=f"the protocol minor version it speaks (default {PROTOCOL_VERSION[1]}; 0: a board without TRUNCATE)",
+        help=f"the protocol minor version it speaks (default {PROTOCOL_VERSION[1]}; 0: a board without TRUNCATE, "
+        "1: without two-sector segments)",
     )  # fmt: skip
     robot = parser.add_argument_group("robot")
     robot.add_argument("--alpha", type=float, default=0.0, help="angle of sector 1, degrees (default 0)")
@@ -65,6 +66,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     robot.add_argument(
         "--direction-offset-deg", type=float, nargs="+", metavar="D",
         help="each sector's true direction minus its nominal one, degrees (one per sector): what calibration finds",
+    )  # fmt: skip
+    robot.add_argument(
+        "--pair-interaction", type=float, nargs="+", default=[1.0], metavar="K",
+        help="two neighbouring sectors together move the robot by the sum of their velocities times K (one value, "
+        "or one per pair j, j+1; default 1: superposition): what calibrating the pair drives finds",
+    )  # fmt: skip
+    robot.add_argument(
+        "--pair-bias-deg", type=float, nargs="+", default=[0.0], metavar="B",
+        help="... turned by B degrees counter-clockwise (one value, or one per pair; default 0)",
     )  # fmt: skip
     robot.add_argument("--seed", type=int, default=0, help="seed of the noise")
     camera = parser.add_argument_group("tracker (a camera over the robot, serving its true position)")
@@ -112,6 +122,8 @@ def build(args: argparse.Namespace) -> tuple[Emulator, Link, str]:
             direction_scatter_deg=args.direction_scatter,
             slip_um=args.slip,
             direction_offset_deg=tuple(args.direction_offset_deg or ()),
+            pair_interaction=tuple(args.pair_interaction),
+            pair_bias_deg=tuple(args.pair_bias_deg),
             seed=args.seed,
         ),
         execution_speed=args.execution_speed,

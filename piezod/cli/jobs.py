@@ -123,6 +123,11 @@ def _add_submit_arguments(parser: argparse.ArgumentParser) -> None:
         "--tracking", choices=("open", "closed"),
         help="closed: re-plan from where the tracker measures the robot (default with a tracker); open: as planned",
     )  # fmt: skip
+    job.add_argument(
+        "--drives", choices=("single", "pairs", "steered"),
+        help="single: one sector at a time (default); pairs: and two neighbouring sectors at equal amplitudes; "
+        "steered: and any direction between two neighbours (far fewer legs; open loop; a board of protocol 1.2)",
+    )  # fmt: skip
     parser.add_argument("--detach", action="store_true", help="submit and return at once instead of following the job")
 
 
@@ -165,6 +170,7 @@ def job_body_from_args(args: argparse.Namespace, stdin: TextIO) -> dict[str, Any
         "frequency_hz": args.frequency,
         "name": args.name,
         "tracking": args.tracking,
+        "drives": args.drives,
     }
     body.update({k: v for k, v in overrides.items() if v is not None})
     return body
@@ -219,7 +225,12 @@ def command_calibrate(args: argparse.Namespace) -> int:
             else:
                 print(f"{robot['name']}: the configuration's calibration is in force again")
             return 0
-        spec = {"move_um": args.move_um, "repeats": args.repeats, "rest_s": args.rest_s}
+        spec = {
+            "move_um": args.move_um,
+            "repeats": args.repeats,
+            "rest_s": args.rest_s,
+            "pair_ratios": args.pair_ratios,
+        }
         spec = {k: v for k, v in spec.items() if v is not None}
         code = _submit_and_follow(args, client, lambda: client.calibrate(args.robot, spec))
         if code == 0 and not args.json and not args.detach:
@@ -613,6 +624,11 @@ def register(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     calibrate.add_argument("--move-um", type=float, help="each move's nominal length, µm (default 10)")
     calibrate.add_argument("--repeats", type=int, help="rounds of one move per sector (default 4)")
     calibrate.add_argument("--rest-s", type=float, help="the robot still after each move, s (default 0.2)")
+    calibrate.add_argument(
+        "--pair-ratios", type=float, nargs="*", metavar="R",
+        help="then each pair of neighbouring sectors at these ratios of their amplitudes (default 0.25 0.5 1 2 4; "
+        "none: single sectors only), for pair and steered drives",
+    )  # fmt: skip
     calibrate.add_argument("--detach", action="store_true", help="queue it and return at once")
     calibrate.add_argument("--reset", action="store_true", help="the configuration's calibration again")
     history = add(

@@ -14,6 +14,9 @@ from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS
 if TYPE_CHECKING:
     from piezod.planning.curves import Curve
     from piezod.planning.plan import Plan
+    from piezod.segments import Calibration
+
+DRIVE_MODES = ("single", "pairs", "steered")  # piezod.planning.drives.DriveMode, without importing numpy
 
 
 def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,6 +51,14 @@ def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
         help="start on g** (lower, the default), on g* (upper), on the curve, or at a point in the tube",
     )
     method.add_argument("--step", type=float, help="look-ahead step s ≥ ε of eq. (10) (default ε)")
+    method.add_argument(
+        "--drives",
+        choices=[str(m) for m in DRIVE_MODES],
+        default="single",
+        help="single: one sector at a time, the paper's method (default); pairs: and two neighbouring sectors at "
+        "equal amplitudes (2m directions); steered: and any direction between two neighbours by the ratio of their "
+        "amplitudes (far fewer legs). Pair directions come from --speed, --amplitude and --pair-gain/--pair-bias-deg",
+    )
     output = parser.add_argument_group("output")
     output.add_argument("--unit", choices=sorted(UNITS), default="um", help="unit of all coordinates (default um)")
     output.add_argument("--json", action="store_true", help="print the plan as JSON")
@@ -60,6 +71,15 @@ def _add_plan_arguments(parser: argparse.ArgumentParser) -> None:
     robot.add_argument("--speed", type=float, default=200.0, help="robot speed at 40 V, 25 kHz, µm/s (default 200)")
     robot.add_argument("--amplitude", type=float, default=40.0, help="excitation amplitude, V (default 40)")
     robot.add_argument("--frequency", type=int, default=25_000, help="excitation frequency, Hz (default 25000)")
+    robot.add_argument(
+        "--pair-gain", type=float, nargs="+", metavar="K",
+        help="calibrated κ of each pair (j, j+1): its speed over the two sectors' sum (one value or one per pair; "
+        "default 1: superposition)",
+    )  # fmt: skip
+    robot.add_argument(
+        "--pair-bias-deg", type=float, nargs="+", metavar="B",
+        help="calibrated β of each pair: its direction minus the sum's, degrees (default 0)",
+    )  # fmt: skip
 
 
 def format_plan(plan: Plan, unit: str, *, legs: bool = True) -> str:
@@ -71,19 +91,30 @@ def format_plan(plan: Plan, unit: str, *, legs: bool = True) -> str:
         sectors = f"m = {s.sectors} (γ = {angles}, as given)"
     lines = [
         plan.curve,
-        f"ε = {s.epsilon:g} {u}, {sectors}, s = {s.step:g} {u}, start: {s.start}",
+        f"ε = {s.epsilon:g} {u}, {sectors}, s = {s.step:g} {u}, start: {s.start}, drives: {s.drives}",
         f"status: {plan.status}: {plan.reason}",
         f"switching points n = {plan.switching_points}, path length {plan.total_length:.6g} {u}",
     ]
     lines.extend(f"warning: {w}" for w in plan.warnings)
     if legs and plan.switching_points:
         lines.append("")
+        paired = plan.amplitudes_v is not None
+        drive = f" {'drive':>20}" if paired else ""
         lines.append(
-            f"{'i':>6} {'sector':>6} {'start x':>12} {'start y':>12} {'end x':>12} {'end y':>12} {'length':>11}  rule"
+            f"{'i':>6} {'sector':>6}{drive} {'start x':>12} {'start y':>12} {'end x':>12} {'end y':>12} "
+            f"{'length':>11}  rule"
         )
         for leg in plan.iter_legs():
+            if paired:
+                if leg.next_amplitude_v:
+                    name = (
+                        f"{leg.sector}+{leg.sector % s.sectors + 1} {leg.amplitude_v:.1f}:{leg.next_amplitude_v:.1f} V"
+                    )
+                else:
+                    name = f"{leg.sector} {leg.amplitude_v:.1f} V"
+                drive = f" {name:>20}"
             lines.append(
-                f"{leg.index:>6} {leg.sector:>6} {leg.start[0]:>12.6g} {leg.start[1]:>12.6g} "
+                f"{leg.index:>6} {leg.sector:>6}{drive} {leg.start[0]:>12.6g} {leg.start[1]:>12.6g} "
                 f"{leg.end[0]:>12.6g} {leg.end[1]:>12.6g} {leg.length:>11.5g}  {leg.rule}"
             )
     return "\n".join(lines)
@@ -109,12 +140,36 @@ class _Progress:
             sys.stderr.flush()
 
 
+def robot_calibration(args: argparse.Namespace) -> Calibration:
+    """The robot ``plan`` plans for and emulates: its sectors, speed, excitation and pair drives, from the options."""
+    from piezod.segments import Calibration
+
+    sectors = args.sectors or (len(args.directions) if args.directions else 3)
+
+    def per_pair(values: list[float] | None) -> tuple[float, ...] | None:
+        if values is None:
+            return None
+        return tuple(values) * sectors if len(values) == 1 else tuple(values)
+
+    return Calibration(
+        sectors=sectors,
+        alpha_deg=args.alpha,
+        speed_um_s=(args.speed,),
+        amplitude_v=args.amplitude,
+        frequency_hz=args.frequency,
+        direction_deg=tuple(args.directions) if args.directions else None,
+        pair_gain=per_pair(args.pair_gain),
+        pair_bias_deg=per_pair(args.pair_bias_deg),
+    )
+
+
 def command_plan(args: argparse.Namespace) -> int:
     curve = curve_from_args(args)
     progress = _Progress("planning")
     try:
         from piezod.planning.switching_leg import plan_switching_legs
 
+        calibration = robot_calibration(args) if args.drives != "single" or args.emulate else None
         plan = plan_switching_legs(
             curve,
             epsilon=args.epsilon,
@@ -124,6 +179,7 @@ def command_plan(args: argparse.Namespace) -> int:
             step=args.step,
             on_progress=progress,
             directions_deg=args.directions,
+            drives=calibration.drive_set(args.drives) if calibration and args.drives != "single" else None,
         )
     finally:
         progress.done()
@@ -169,7 +225,6 @@ def emulate(plan: Plan, curve: Curve, args: argparse.Namespace) -> tuple[Any, di
 
     from piezod.emulator.trial import emulate_plan, motion_for
     from piezod.planning.tube import check_path
-    from piezod.segments import Calibration
 
     scale = 1000.0 if args.unit == "mm" else 1.0  # the calibration's speeds are in µm/s
     in_um = dataclasses.replace(
@@ -178,14 +233,7 @@ def emulate(plan: Plan, curve: Curve, args: argparse.Namespace) -> tuple[Any, di
         ends=plan.ends * scale,
         settings=dataclasses.replace(plan.settings, epsilon=plan.settings.epsilon * scale),
     )
-    calibration = Calibration(
-        sectors=plan.settings.sectors,
-        alpha_deg=plan.settings.alpha_deg,
-        speed_um_s=(args.speed,),
-        amplitude_v=args.amplitude,
-        frequency_hz=args.frequency,
-        direction_deg=plan.settings.directions_deg,
-    )
+    calibration = robot_calibration(args)
     motion = motion_for(calibration)
     for j, direction in enumerate(calibration.directions_deg, start=1):
         if abs(math.remainder(motion.direction_deg(j) - direction, 360.0)) > 1e-9:
@@ -197,9 +245,12 @@ def emulate(plan: Plan, curve: Curve, args: argparse.Namespace) -> tuple[Any, di
     trial = emulate_plan(in_um, calibration, motion=motion)
     path = trial.path_um / scale
     report = check_path(curve, path[:-1], path[1:], plan.settings.epsilon)
-    # each sector's rounding to whole µs is carried, never summed: half a µs of motion per sector at most
-    rounding = calibration.sectors * 0.5e-6 * max(calibration.speed(j) for j in range(1, calibration.sectors + 1))
-    rounding /= scale
+    # each drive's rounding to whole µs is carried, never summed: half a µs of motion per drive at most
+    if plan.amplitudes_v is None:
+        drives = {(j, calibration.amplitude_v, 0.0) for j in range(1, calibration.sectors + 1)}
+    else:
+        drives = {(int(j), float(a), float(b)) for j, (a, b) in zip(plan.sectors, plan.amplitudes_v, strict=True)}
+    rounding = 0.5e-6 * sum(calibration.speed(*drive) for drive in drives) / scale
     summary = {
         "segments": trial.segments,
         "duration_s": sum(e.duration_us for e in trial.executions) / 1e6,

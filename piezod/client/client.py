@@ -142,6 +142,10 @@ class CalibrationOut(TypedDict):
     min_duration_us: int
     max_duration_us: int
     dead_time_us: int
+    pair_gain: list[float] | None
+    pair_bias_deg: list[float] | None
+    pair_ratio_range: list[float]
+    pair_fit: list[dict[str, Any]] | None
 
 
 class MeasuredPositionOut(TypedDict):
@@ -248,6 +252,8 @@ class PlanOut(TypedDict):
     alpha_deg: float
     sectors: int
     sector_angles_deg: list[float]
+    drives: str
+    pair_legs: int
     length_um: float
     segments: int | None
     estimated_duration_s: float | None
@@ -400,7 +406,7 @@ class PiezodClient:
         return self._request("GET", f"/v1/jobs/{int(job_id)}/trace.csv").text
 
     def calibrate(self, robot: str, spec: Mapping[str, Any] | None = None) -> JobOut:
-        """Queue a calibration job for the robot (``spec``: move_um, repeats, rest_s); it runs like any job."""
+        """Queue a calibration job for the robot (``spec``: move_um, repeats, rest_s, pair_ratios)."""
         return cast(JobOut, self._json("POST", f"/v1/robots/{quote(robot, safe='')}/calibrate", json=dict(spec or {})))
 
     def calibrations(self, robot: str) -> dict[str, Any]:

@@ -205,6 +205,8 @@ export class JobView {
       ["plan", plan ? `${plan.switching_points} legs, ${um(plan.length_um)}, ${plan.status}` : "not planned yet"],
       plan?.segments ? ["segments", `${plan.segments}, ${seconds(plan.duration_s)} on the robot (estimated)`] : null,
       plan ? ["excitation", `${number(plan.amplitude_v)} V, ${plan.frequency_hz} Hz`] : null,
+      plan ? ["drives", (plan.drives ?? "single") === "single" ? "single: one sector a leg"
+        : `${plan.drives}: ${plan.pair_legs} of ${plan.switching_points} legs on two sectors at once`] : null,
       ["executed", `${j.progress.segments_done} of ${j.progress.segments_total ?? "–"} segments, leg ${j.progress.leg}`],
       ["tracking", tracking ? `${tracking.mode} loop${tracking.why ? `: ${tracking.why}` : ""}${tracking.replans !== null && tracking.replans !== undefined ? `, ${tracking.replans} re-plans` : ""}` : "–"],
       q ? ["in the tube", `${percent(q.fraction_in_tube)} of the samples (within ε + 3σ, σ ${um(q.noise_um)})`] : null,

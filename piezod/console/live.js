@@ -308,6 +308,8 @@ export class LiveView {
       ["deviation now", this.deviation && running ? el("span", { title: this.deviation.how }, `${um(this.deviation.value, 3)} (${number(this.deviation.value / job.epsilon_um, 3)} ε)`) : "–"],
       ["worst so far", this.worst === null ? "–" : `${um(this.worst, 3)} (${number(this.worst / job.epsilon_um, 3)} ε)${quality ? ", by the verdict" : ""}`],
       ["tracking", tracking ? `${tracking.mode} loop${tracking.why ? `: ${tracking.why}` : ""}` : job.request.tracking || "the robot's default"],
+      ["drives", job.plan?.drives && job.plan.drives !== "single"
+        ? `${job.plan.drives}: ${job.plan.pair_legs} of ${job.plan.switching_points} legs on two sectors` : job.request.drives || "single"],
       tracking?.mode === "closed" ? ["re-plans", String(this.plot.replans.length)] : null,
       quality ? ["verdict", el("span", { class: `state ${quality.in_tube ? "good" : "bad"}` },
         quality.in_tube ? "in the tube" : "LEFT THE TUBE")] : null,

@@ -9,8 +9,10 @@
 
 import { number } from "./format.js";
 
-export const SECTOR_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
-  "#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#393b79", "#637939"];
+// the sectors', then (a plan of pair drives) the pairs' from m + 1 on: none near the measured path's amber or
+// the estimate's indigo for three sectors and their three pairs (plotting.py keeps the same order)
+export const SECTOR_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#8c564b", "#17becf", "#e377c2",
+  "#9467bd", "#ff7f0e", "#bcbd22", "#7f7f7f", "#393b79", "#637939"];
 const MEASURED = "#e69f00";
 const ESTIMATED = "#8e44ad";
 const MARGIN = { left: 62, right: 14, top: 14, bottom: 40 };
@@ -437,8 +439,11 @@ export class PathPlot {
   _updateLegend() {
     const items = [["ε-tube", "rgba(150,160,170,0.5)", 6], ["curve", "#1d232a", 2]];
     const angles = this.geometry?.sector_angles_deg;
-    if (angles) {
-      const what = this.planFaint ? "first plan, " : "";
+    const drives = this.geometry?.drive_labels;  // pair and steered plans: a colour per sector and per pair
+    const what = this.planFaint ? "first plan, " : "";
+    if (drives) {
+      drives.forEach((label, i) => items.push([`${i ? "" : what}${label}`, SECTOR_COLOURS[i % SECTOR_COLOURS.length], 3]));
+    } else if (angles) {
       angles.forEach((a, i) => items.push([`${i ? "" : what}sector ${i + 1} (${number(a, 3)}°)`, SECTOR_COLOURS[i % SECTOR_COLOURS.length], 3]));
     }
     if (this.measured?.length || this.measured?.last) items.push(["measured", MEASURED, 3]);
@@ -607,7 +612,9 @@ export class PathPlot {
         const d2 = (px - sx) ** 2 + (py - sy) ** 2;
         if (d2 < best && i > 0) {
           best = d2;
-          found = shown.decimated ? "" : `, end of leg ${run.first_leg + i - 1} (sector ${run.sectors[i - 1]})`;
+          const drive = run.sectors[i - 1];
+          const name = this.geometry?.drive_labels?.[drive - 1]?.replace(/ \(.*\)$/, "") ?? `sector ${drive}`;
+          found = shown.decimated ? "" : `, end of leg ${run.first_leg + i - 1} (${name})`;
         }
       });
     }

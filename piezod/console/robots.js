@@ -114,6 +114,8 @@ export class RobotsView {
         + `latency ${number(t.latency_ms)} ms, ${t.samples_received} samples` : "none"],
       ["calibration", `${c.source}${c.measured_at ? ` (job #${c.measured_by_job})` : ""}: `
         + c.sector_angles_deg.map((a, i) => `${i + 1}: ${number(a, 4)}° at ${number(c.speed_now_um_s[i], 3)} µm/s`).join(", ")],
+      ["pairs", c.pair_gain ? c.pair_gain.map((k, i) => `${i + 1}+${(i + 1) % c.sectors + 1}: κ ${number(k, 3)}, β ${number(c.pair_bias_deg[i], 2)}°`).join(", ")
+        + `; steered ${number(c.pair_ratio_range[0])}–${number(c.pair_ratio_range[1])}` : "not calibrated (superposition)"],
       ["excitation", `${number(c.amplitude_v)} V, ${c.frequency_hz} Hz`],
       ["board queue", r.queue_depth === null ? "–" : `${r.queue_depth} segments`],
       ["link stats", `${s.frames_sent} frames out, ${s.frames_received} in, ${s.retransmissions} retransmitted, `

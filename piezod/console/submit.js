@@ -92,6 +92,7 @@ export class SubmitView {
     if (frequency !== undefined) optional.frequency_hz = frequency;
     for (const [k, v] of Object.entries(optional)) if (v !== undefined) body[k] = v;
     if (f.tracking.value) body.tracking = f.tracking.value;
+    if (f.drives.value !== "single") body.drives = f.drives.value;
     if (f.name.value.trim()) body.name = f.name.value.trim();
     return body;
   }
@@ -173,9 +174,13 @@ export class SubmitView {
     const legs = plan.legs || [];
     const points = legs.length ? [legs[0].start, ...legs.map((l) => l.end)] : [];
     this.plot.clear();
+    const m = plan.sectors;
+    const paired = plan.drives !== "single";  // a leg of sectors j and j + 1 is drive m + j, as the API numbers it
     this.plot.setGeometry({
       ...geometry, legs_total: legs.length, sector_angles_deg: plan.sector_angles_deg, decimated: false,
-      legs: legs.length ? [{ first_leg: 1, points_um: points, sectors: legs.map((l) => l.sector) }] : [],
+      drive_labels: paired ? driveLabels(plan.sector_angles_deg) : null,
+      legs: legs.length ? [{ first_leg: 1, points_um: points,
+        sectors: legs.map((l) => (l.next_amplitude_v > 0 ? m + l.sector : l.sector)) }] : [],
     });
     this.plot.fit();
     facts(document.getElementById("submit-summary"), [
@@ -185,6 +190,7 @@ export class SubmitView {
       ["segments", plan.segments === null ? "–" : String(plan.segments)],
       ["on the robot", `${seconds(plan.estimated_duration_s)} (estimated)`],
       ["sectors", plan.sector_angles_deg.map((a, i) => `${i + 1}: ${number(a, 4)}°`).join(", ")],
+      ["drives", paired ? `${plan.drives}: ${plan.pair_legs} of ${plan.switching_points} legs on two sectors at once` : "single: one sector a leg"],
       plan.warnings.length ? ["warnings", plan.warnings.join("; ")] : null,
     ]);
   }
@@ -212,4 +218,11 @@ export class SubmitView {
     this.submitting = false;
     button.disabled = !api.canChange();
   }
+}
+
+/** The names of drives 1 … 2m, as GET /v1/jobs/{id}/geometry gives them for a plan of pair drives. */
+function driveLabels(angles) {
+  const m = angles.length;
+  return [...angles.map((a, i) => `sector ${i + 1} (${number(a, 4)}°)`),
+    ...angles.map((_, i) => `sectors ${i + 1}+${(i + 1) % m + 1} together`)];
 }

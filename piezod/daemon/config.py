@@ -68,12 +68,27 @@ class CalibrationConfig(_Strict):
     max_duration_us: int | None = Field(default=None, ge=1)
     dead_time_us: int = Field(default=0, ge=0)
     threshold_v: float = Field(default=5.0, ge=0, description="below this amplitude the robot does not move")
+    pair_gain: list[float] | None = Field(
+        default=None, description="per pair (j, j+1): measured speed over superposition (piezod calibrate finds it)"
+    )
+    pair_bias_deg: list[float] | None = Field(
+        default=None, description="per pair: measured direction minus superposition's"
+    )
+    pair_ratio_range: tuple[float, float] = Field(
+        default=(0.25, 4.0), description="the ratios of a pair's two amplitudes that steered drives may use"
+    )
 
     def build(self) -> Calibration:
-        options: dict[str, Any] = self.model_dump(exclude={"speed_um_s", "max_duration_us"})
+        options: dict[str, Any] = self.model_dump(
+            exclude={"speed_um_s", "max_duration_us", "pair_gain", "pair_bias_deg", "pair_ratio_range"}
+        )
         speeds = self.speed_um_s if isinstance(self.speed_um_s, list) else [self.speed_um_s]
         if self.max_duration_us is not None:
             options["max_duration_us"] = self.max_duration_us
+        for name in ("pair_gain", "pair_bias_deg"):
+            value = getattr(self, name)
+            options[name] = tuple(value) if value is not None else None
+        options["pair_ratio_range"] = tuple(self.pair_ratio_range)
         return Calibration(speed_um_s=tuple(speeds), **options)
 
 
@@ -85,8 +100,15 @@ class EmulatorSettings(_Strict):
     watchdog_ms: int = Field(default=500, ge=1, le=4095)
     protocol_minor: int = Field(
         default=PROTOCOL_VERSION[1], ge=0, le=PROTOCOL_VERSION[1],
-        description="the board's protocol minor version: 0 plays a board without TRUNCATE",
+        description="the board's protocol minor version: 0 plays a board without TRUNCATE, 1 one without "
+        "two-sector segments",
     )  # fmt: skip
+    pair_interaction: float | list[float] = Field(
+        default=1.0, description="two sectors together move by their velocities' sum times this (one, or per pair)"
+    )
+    pair_bias_deg: float | list[float] = Field(
+        default=0.0, description="... turned by this many degrees counter-clockwise (one, or per pair)"
+    )
     speed_scatter: float = Field(default=0.0, ge=0)
     direction_scatter_deg: float = Field(default=0.0, ge=0)
     slip_um: float = Field(default=0.0, ge=0)

@@ -133,6 +133,10 @@ class Daemon:
                 direction_scatter_deg=e.direction_scatter_deg,
                 slip_um=e.slip_um,
                 direction_offset_deg=tuple(e.direction_offset_deg),
+                pair_interaction=tuple(e.pair_interaction)
+                if isinstance(e.pair_interaction, list)
+                else (e.pair_interaction,),
+                pair_bias_deg=tuple(e.pair_bias_deg) if isinstance(e.pair_bias_deg, list) else (e.pair_bias_deg,),
                 seed=e.seed,
             )
         except InputError as err:

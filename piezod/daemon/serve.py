@@ -190,7 +190,7 @@ class _CutOff(logging.Filter):
     stopping = False
 
     def filter(self, record: logging.LogRecord) -> bool:
-        cancelled = record.exc_info is not None and isinstance(record.exc_info[1], asyncio.CancelledError)
+        cancelled = isinstance(record.exc_info, tuple) and isinstance(record.exc_info[1], asyncio.CancelledError)
         return not (self.stopping and cancelled)
 
 

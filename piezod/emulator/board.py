@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from firmware_protocol import BoardConfig, BoardSession, BoardState, FaultCode, Segment
+from firmware_protocol import BoardConfig, BoardSession, BoardState, FaultCode, PairSegment, Segment
 from firmware_protocol.session import Event as BoardEvent
 from firmware_protocol.session import StateChanged
 from piezod.emulator.motion import MotionConfig, MotionModel
@@ -56,17 +56,19 @@ class Execution:
     end_um: tuple[float, float]
     completed: bool  # False: cut short by STOP, ESTOP, a fault or a reset
     boot_id: int
+    next_amplitude_v: float = 0.0  # a PAIR_SEGMENT's: sector j + 1's amplitude
 
 
 LOG_FIELDS = (
     "seq", "sector", "amplitude_v", "frequency_hz", "duration_us", "started_at",
-    "start_x_um", "start_y_um", "end_x_um", "end_y_um", "completed", "boot_id",
+    "start_x_um", "start_y_um", "end_x_um", "end_y_um", "completed", "boot_id", "next_amplitude_v",
 )  # fmt: skip
 
 
 @dataclass
 class _Running:
-    segment: Segment
+    segment: Segment | PairSegment
+    frequency_hz: int  # its own, or (a pair segment) the pair frequency it took when received
     resumed_at: float  # loop time the current stretch of excitation began
     done_us: float  # excitation already delivered before that
     velocity: tuple[float, float]  # µm/s
@@ -151,11 +153,16 @@ class Emulator:
                 # back to back from the last one's end, unless the queue ran dry in between
                 start = now if self._starved else self._last_end
                 self._starved = False
-                if head.sector in self.config.open_sectors:
+                next_amplitude = head.next_amplitude_v if isinstance(head, PairSegment) else 0.0
+                excited = {head.sector} | (
+                    {self.motion.config.law.next_sector(head.sector)} if next_amplitude else set()
+                )
+                if excited & set(self.config.open_sectors):
                     self.board.raise_fault(FaultCode.OPEN_SECTOR, now)
                     continue
-                velocity, slip = self.motion.segment_motion(head.sector, head.amplitude_v, head.frequency_hz)
-                run = self._running = _Running(head, start, 0.0, velocity, slip, self._position, start)
+                frequency = self.board.frequency_hz_of(head)
+                velocity, slip = self.motion.segment_motion(head.sector, head.amplitude_v, frequency, next_amplitude)
+                run = self._running = _Running(head, frequency, start, 0.0, velocity, slip, self._position, start)
             elif run.paused:  # RESUME
                 run.paused = False
                 run.resumed_at = now
@@ -171,9 +178,11 @@ class Emulator:
         self._running = None
         self._position = position
         self._last_end = at
+        segment = run.segment
         entry = Execution(
-            run.segment.seq, run.segment.sector, run.segment.amplitude_v, run.segment.frequency_hz,
-            run.segment.duration_us, run.started_at, run.start_um, position, completed, self.board.boot_id,
+            segment.seq, segment.sector, segment.amplitude_v, run.frequency_hz, segment.duration_us, run.started_at,
+            run.start_um, position, completed, self.board.boot_id,
+            segment.next_amplitude_v if isinstance(segment, PairSegment) else 0.0,
         )  # fmt: skip
         if self.config.keep_log:
             self.log.append(entry)
@@ -195,6 +204,7 @@ class Emulator:
                     "end_y_um": f"{entry.end_um[1]:.6f}",
                     "completed": int(entry.completed),
                     "boot_id": entry.boot_id,
+                    "next_amplitude_v": entry.next_amplitude_v,
                 }
             )
 

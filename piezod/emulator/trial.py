@@ -23,7 +23,7 @@ from piezod.emulator.motion import MotionConfig
 from piezod.errors import PlanningError
 from piezod.links.loopback import LoopbackLink
 from piezod.planning.plan import Plan
-from piezod.segments import Calibration, ShortLeg, plan_segments
+from piezod.segments import Calibration, SegmentSpec, ShortLeg, plan_segments
 
 NODE = 1
 
@@ -83,6 +83,7 @@ async def run_trial(
     loop = asyncio.get_running_loop()
     session.connect(loop.time())
     sent, last, started, exhausted, stopped = 0, None, False, False, False
+    waiting: SegmentSpec | None = None
     deadline = loop.time() + timeout_s
     try:
         while loop.time() < deadline:
@@ -98,13 +99,24 @@ async def run_trial(
                 received = host_link.receive_nowait()
             session.tick(loop.time())
             while not exhausted and session.window() > 0:
-                spec = next(specs, None)
+                spec = waiting or next(specs, None)
                 if spec is None:
                     exhausted = True
                     break
-                last = session.send_segment(
-                    spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, loop.time()
-                )
+                waiting = None
+                if spec.paired and session.pair_frequency_hz != spec.frequency_hz:
+                    waiting = spec  # sent once the board has the pair frequency (set once, before the first)
+                    if not session.pair_frequency_pending:
+                        session.set_pair_frequency(spec.frequency_hz, loop.time())
+                    break
+                if spec.paired:
+                    last = session.send_pair_segment(
+                        spec.sector, spec.amplitude_v, spec.next_amplitude_v, spec.duration_us, loop.time()
+                    )
+                else:
+                    last = session.send_segment(
+                        spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, loop.time()
+                    )
                 sent += 1
             if session.ready and not started and (sent or exhausted):
                 session.command(Start, loop.time())

@@ -64,6 +64,17 @@ def choose_tracking(
     """
     if request.tracking == "open":
         return TrackingChoice("open", "as asked")
+    if request.drives != "single":
+        # the closed loop learns and re-plans single sectors: pair and steered drives run as planned
+        if request.tracking == "closed":
+            raise ParameterError(
+                f"closed-loop tracking drives single sectors only, not {request.drives} drives: ask for tracking "
+                "'open' (the plan driven as planned, and measured where the robot has a tracker) or drives 'single'",
+                field="tracking",
+            )
+        return TrackingChoice(
+            "open", f"{request.drives} drives run open loop (the closed loop re-plans single sectors)"
+        )
     if tracker is None:
         if request.tracking == "closed":
             raise ParameterError(

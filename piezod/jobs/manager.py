@@ -70,6 +70,7 @@ from piezod.tracking.calibration import (
     calibration_moves,
     calibration_segments,
     fit_calibration,
+    nominal_pair_directions_deg,
 )
 from piezod.tracking.quality import NOISE_SIGMAS, Quality
 from piezod.tracking.tracker import Measurement, Tracker
@@ -327,13 +328,17 @@ class JobManager:
                 f"robot {slot.robot.name} has no tracker: a calibration measures the robot's moves with one "
                 "(configure [robot.tracker])"
             )
-        calibration_segments(self._moves(spec, calibration), calibration)  # ParameterError: a move too long
+        # ParameterError: a move too long (pairs or not: the board may not have said yet)
+        calibration_segments(self._moves(spec, calibration, pairs=True), calibration)
 
     @staticmethod
-    def _moves(spec: CalibrationSpec, calibration: Calibration) -> list[CalibrationMove]:
+    def _moves(spec: CalibrationSpec, calibration: Calibration, *, pairs: bool) -> list[CalibrationMove]:
+        """The pattern: single sectors, then (a board that takes pair segments) each pair at the spec's ratios."""
         return calibration_moves(
-            calibration.directions_deg, move_um=spec.move_um, repeats=spec.repeats, rest_s=spec.rest_s
-        )
+            calibration.directions_deg, move_um=spec.move_um, repeats=spec.repeats, rest_s=spec.rest_s,
+            pair_directions_deg=lambda ratio: nominal_pair_directions_deg(calibration, ratio),
+            pair_ratios=spec.pair_ratios if pairs and calibration.sectors > 2 else (),
+        )  # fmt: skip
 
     def calibration_in_force(self, robot: str) -> tuple[Calibration, StoredCalibration | None]:
         """The robot's calibration now, and the measured one it comes from (None: the configuration's)."""
@@ -348,8 +353,17 @@ class JobManager:
             slot.robot.calibration, slot.measured_calibration = base, None
         else:
             document = stored.document
+            pairs = {
+                name: tuple(document[name]) if document.get(name) is not None else default
+                for name, default in (
+                    ("pair_gain", None), ("pair_bias_deg", None), ("pair_ratio_range", base.pair_ratio_range)
+                )
+            }  # fmt: skip
             slot.robot.calibration = dataclasses.replace(
-                base, direction_deg=tuple(document["directions_deg"]), speed_um_s=tuple(document["speeds_um_s"])
+                base,
+                direction_deg=tuple(document["directions_deg"]),
+                speed_um_s=tuple(document["speeds_um_s"]),
+                **pairs,  # type: ignore[arg-type]
             )
             slot.measured_calibration = stored
         self._robot_changed(slot.robot)
@@ -434,8 +448,9 @@ class JobManager:
         """
         calibration = self.calibration_for(request)
         self.check_board_limits(request, calibration)
+        single_only = self._single_only(request)
         plan, summary = await self.compute(
-            "planning", client, plan_job, request, calibration, self.max_plan_legs, check=True
+            "planning", client, plan_job, request, calibration, self.max_plan_legs, check=True, single_only=single_only
         )
         if plan.switching_points > self.max_plan_legs:
             raise ParameterError(
@@ -444,6 +459,12 @@ class JobManager:
                 field="epsilon_um",
             )
         return plan, summary
+
+    def _single_only(self, request: JobRequest) -> str | None:
+        """Why the request's robot can take only single drives now (None: it can take what it asks for)."""
+        if request.drives == "single":
+            return None
+        return self._slot(request.robot).robot.pairs_unsupported
 
     def check_board_limits(self, request: JobRequest, calibration: Calibration) -> None:
         """What the request asks of the excitation must be what its robot's board accepts (as it last said).
@@ -802,7 +823,13 @@ class JobManager:
             return
         live = self.live.setdefault(job.id, Live())
         robot = slot.robot
-        self._transition(job.id, JobState.PLANNING, f"planning for robot {robot.name}")
+        single_only = self._single_only(job.request)
+        if single_only is None:
+            self._transition(job.id, JobState.PLANNING, f"planning for robot {robot.name}")
+        else:
+            log.warning("job %d: %s drives asked for, but %s: planning single drives", job.id,
+                        job.request.drives, single_only)  # fmt: skip
+            self._transition(job.id, JobState.PLANNING, f"planning single drives for robot {robot.name}: {single_only}")
 
         def progress(fraction: float) -> None:
             live.planning_fraction = fraction
@@ -812,7 +839,13 @@ class JobManager:
             here = self.here(robot.name) if job.request.start == "here" else None
             live.planning = asyncio.ensure_future(
                 self.planners.run(
-                    plan_job, job.request, calibration, self.max_plan_legs, here_um=here, on_progress=progress
+                    plan_job,
+                    job.request,
+                    calibration,
+                    self.max_plan_legs,
+                    here_um=here,
+                    on_progress=progress,
+                    single_only=single_only,
                 )
             )
             plan, summary = await live.planning
@@ -1001,7 +1034,10 @@ class JobManager:
         try:
             calibration = self.calibration_for(job.request)
             self._check_can_calibrate(slot, spec, calibration)
-            specs = calibration_segments(self._moves(spec, calibration), calibration)
+            pairs = robot.supports_pairs
+            specs = calibration_segments(self._moves(spec, calibration, pairs=pairs), calibration)
+            if spec.pair_ratios and not pairs:
+                log.warning("robot %s: %s: calibrating single sectors only", robot.name, robot.pairs_unsupported)
         except PiezodError as err:
             self._transition(job.id, JobState.FAILED, f"calibration not started: {err}")
             return
@@ -1059,18 +1095,35 @@ class JobManager:
         document = {
             "directions_deg": list(fit.directions_deg),
             "speeds_um_s": list(fit.speeds_um_s),
+            "pair_gain": list(fit.pair_gain) if fit.pair_gain is not None else None,
+            "pair_bias_deg": list(fit.pair_bias_deg) if fit.pair_bias_deg is not None else None,
+            "pair_ratio_range": list(fit.pair_ratio_range) if fit.pair_gain is not None else None,  # type: ignore[arg-type]
             "fit": fit.as_dict(),
         }
         stored = StoredCalibration(0, robot.name, at, job.id, document, True)
-        self.apply_calibration(robot.name, stored)
+        try:
+            self.apply_calibration(robot.name, stored)
+        except InputError as err:  # what was measured is no robot the planner can drive (a pair moving backwards)
+            self._transition(
+                job.id, JobState.FAILED, f"calibration failed: what it measured cannot be used: {err}; the "
+                "calibration in force is unchanged",
+            )  # fmt: skip
+            return
         self.journal.write(
             f"storing the calibration of {robot.name}",
             lambda store: store.add_calibration(robot.name, document, at, job.id),
         )
         found = "; ".join(
-            f"sector {f.sector} at {f.direction_deg:.2f}° ± {f.direction_sigma_deg:.2f}°, "
-            f"{f.speed_um_s:.1f} ± {f.speed_sigma_um_s:.1f} µm/s"
-            for f in fit.sectors
+            [
+                f"sector {f.sector} at {f.direction_deg:.2f}° ± {f.direction_sigma_deg:.2f}°, "
+                f"{f.speed_um_s:.1f} ± {f.speed_sigma_um_s:.1f} µm/s"
+                for f in fit.sectors
+            ]
+            + [
+                f"pair {p.sector}+{p.sector % len(fit.sectors) + 1} κ {p.gain:.3f}, β {p.bias_deg:+.2f}° (fits its "
+                f"{p.moves} moves to {p.direction_residual_rms_deg:.2f}° rms)"
+                for p in fit.pairs
+            ]
         )
         self._transition(job.id, JobState.COMPLETED, f"calibrated from {len(samples)} samples: {found}; in force now")
 

@@ -95,6 +95,22 @@ class CalibrationSpec(_Body):
     move_um: float = Field(default=10.0, gt=0, le=10_000, description="each move's nominal length")
     repeats: int = Field(default=4, ge=1, le=50, description="rounds of one move per sector")
     rest_s: float = Field(default=0.2, ge=0.1, le=10, description="the robot still after each move")
+    pair_ratios: list[Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)]] = Field(
+        default=[0.25, 0.5, 1.0, 2.0, 4.0],
+        max_length=20,
+        description="then one move of every pair of neighbouring sectors at each of these ratios of their amplitudes "
+        "(the next sector's over the first's), for pair and steered drives; [] measures single sectors only. A board "
+        "older than protocol 1.2 makes no pair moves",
+    )
+
+    @model_validator(mode="after")
+    def _ratios_around_one(self) -> CalibrationSpec:
+        if self.pair_ratios and not min(self.pair_ratios) <= 1.0 <= max(self.pair_ratios):
+            raise ValueError(
+                "pair_ratios must reach from 1 or below to 1 or above: the pairs are used at equal amplitudes, and "
+                "steered between the lowest and the highest ratio measured"
+            )
+        return self
 
 
 class JobRequest(_Body):
@@ -121,6 +137,12 @@ class JobRequest(_Body):
     amplitude_v: float | None = Field(default=None, gt=0, le=MAX_AMPLITUDE_V, description="default: the robot's")
     frequency_hz: int | None = Field(default=None, ge=1, le=MAX_FREQUENCY_HZ, description="default: the robot's")
     name: str | None = Field(default=None, max_length=200, description="a label for people")
+    drives: Literal["single", "pairs", "steered"] = Field(
+        default="single",
+        description="single: one sector at a time (the paper's method); pairs: and two neighbouring sectors at equal "
+        "amplitudes, twice the directions; steered: and any direction between two neighbours, by the ratio of their "
+        "amplitudes (within the calibrated range). Boards older than protocol 1.2 get single drives, with a warning",
+    )
     tracking: Literal["open", "closed"] | None = Field(
         default=None,
         description="closed: the robot's measured position re-plans the rest of the path as it goes (the default "

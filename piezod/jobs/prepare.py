@@ -6,6 +6,7 @@ return plain, picklable data and touch nothing else.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Callable
@@ -18,6 +19,7 @@ from piezod.errors import CurveError, ExpressionError, ParameterError, PlanningE
 from piezod.geometry import Window, curve_geometry
 from piezod.jobs.model import JobRequest, ParametricCurveSpec
 from piezod.planning.curves import Curve, CurveSamples, sample_curve
+from piezod.planning.drives import DriveMode
 from piezod.planning.expressions import parse
 from piezod.planning.plan import Plan, PlanStatus
 from piezod.planning.switching_leg import plan_switching_legs
@@ -126,17 +128,29 @@ def plan_job(
     check: bool = False,
     here_um: tuple[float, float] | None = None,
     on_progress: Callable[[float], None] | None = None,
+    single_only: str | None = None,
 ) -> tuple[Plan, dict[str, Any]]:
     """The plan of a request for a robot of this calibration, and its summary (segments, duration, end).
 
     With ``check``, the curve is checked first (see ``check_curve``); ``here_um`` is where the
     robot is, for a request that starts ``"here"`` (then always checked). The planner stops one leg past
-    ``max_plan_legs``, so that a plan over the limit costs no more than the limit.
+    ``max_plan_legs``, so that a plan over the limit costs no more than the limit. ``single_only``: why
+    the robot can take only single drives now (its board's protocol), whatever the request asks for;
+    the plan then says so in its warnings.
 
     Raises:
         InputError: see ``check_curve``; BoardLimitError: a leg the board cannot take.
     """
     curve = check_curve(request, max_plan_legs, here_um) if check or here_um is not None else request.build_curve()
+    mode, notes = DriveMode(request.drives), []
+    if mode is not DriveMode.SINGLE and single_only is not None:
+        notes.append(f"{mode} drives were asked for, but {single_only}: planned with single drives")
+        mode = DriveMode.SINGLE
+    elif mode is not DriveMode.SINGLE and not calibration.pairs_calibrated:
+        notes.append(
+            "the robot's pair drives are not calibrated: their directions assume that two sectors' velocities "
+            "add up (piezod calibrate measures them)"
+        )
     plan = plan_switching_legs(
         curve,
         epsilon=request.epsilon_um,
@@ -147,7 +161,10 @@ def plan_job(
         max_legs=max_plan_legs + 1,
         on_progress=on_progress,
         directions_deg=calibration.direction_deg,
+        drives=None if mode is DriveMode.SINGLE else calibration.drive_set(mode),
     )
+    if notes:
+        plan = dataclasses.replace(plan, warnings=(*plan.warnings, *notes))
     check_plan_fits(plan, calibration)
     if plan.status is PlanStatus.REACHED:
         check_plan_in_tube(curve, plan)
@@ -196,6 +213,8 @@ def summarise_plan(plan: Plan, calibration: Calibration) -> dict[str, Any]:
         "end_um": list(plan.end_point) if plan.end_point else None,
         "amplitude_v": calibration.amplitude_v,
         "frequency_hz": calibration.frequency_hz,
+        "drives": plan.settings.drives,
+        "pair_legs": int(plan.paired.sum()),
     }
     if plan.status is PlanStatus.REACHED and plan.start_point is not None:
         short: list[ShortLeg] = []  # filled as the segments are made

@@ -504,7 +504,10 @@ class JobStore:
         code_of = {name: code for code, name in enumerate(rule_names)}
         codes = np.fromiter((code_of[rule] for rule in plan.rules), dtype=np.uint8, count=len(plan.rules))
         legs = io.BytesIO()
-        np.savez(legs, sectors=plan.sectors, starts=plan.starts, ends=plan.ends, rules=codes)
+        arrays = {"sectors": plan.sectors, "starts": plan.starts, "ends": plan.ends, "rules": codes}
+        if plan.amplitudes_v is not None:  # pair and steered drives: each leg's two amplitudes
+            arrays["amplitudes_v"] = plan.amplitudes_v
+        np.savez(legs, **arrays)  # type: ignore[arg-type]
         settings, warnings = json.dumps(dataclasses.asdict(plan.settings)), json.dumps(list(plan.warnings))
         row = (job_id, settings, plan.curve, str(plan.status), plan.reason, warnings, json.dumps(rule_names))
         with self._write(f"saving the plan of job {job_id}") as conn:
@@ -532,6 +535,7 @@ class JobStore:
                     ends=legs["ends"],
                     rules=tuple(SelectionRule(rule_names[code]) for code in legs["rules"]),
                     warnings=tuple(json.loads(row["warnings"])),
+                    amplitudes_v=legs["amplitudes_v"] if "amplitudes_v" in legs.files else None,
                 )
         except (ValueError, KeyError, IndexError, TypeError, OSError, zipfile.BadZipFile, PlanningError) as err:
             raise StoreError(f"job store {self.path}: the plan of job {job_id} is corrupt: {err}") from err

@@ -1,4 +1,8 @@
-"""A planner's result: legs (one electrode sector each, start and end point) and how it ended.
+"""A planner's result: legs (one drive each, start and end point) and how it ended.
+
+A leg's drive is its sector j alone (the paper's), or j with its neighbour j + 1 at two
+amplitudes (``piezod.planning.drives``): plans of pair or steered drives carry each leg's two
+amplitudes, single-drive plans none (the calibration's amplitude is used).
 
 Legs are stored as numpy arrays, since plans reach 10⁵ legs and more; ``Plan.legs``
 gives them as frozen ``Leg`` objects for people and tests. Pure, no I/O.
@@ -30,16 +34,17 @@ class PlanStatus(enum.StrEnum):
 
 
 class SelectionRule(enum.StrEnum):
-    """Which of the paper's selection rules chose a leg."""
+    """Which of the paper's selection rules chose a leg (or the steered choice)."""
 
     CONDITIONS = "conditions"  # conditions 1-3: actuator's and function's direction, longest
     KEEP_X = "keep-x"  # fallback: shortest that keeps the x-direction, y reversed
     SHORTEST = "shortest"  # last resort: shortest of all candidates
+    VISIBLE = "visible"  # steered: the direction that sees farthest along the tube
 
 
 @dataclass(frozen=True)
 class Leg:
-    """One straight leg driven by one sector: the i-th switching point."""
+    """One straight leg driven by one sector (or a pair from it): the i-th switching point."""
 
     index: int  # i, 1-based
     sector: int  # j, 1-based
@@ -47,15 +52,21 @@ class Leg:
     end: tuple[float, float]
     length: float
     rule: SelectionRule
+    amplitude_v: float | None = None  # sector j's, for plans that choose amplitudes
+    next_amplitude_v: float = 0.0  # sector j + 1's: > 0 for a pair drive
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "i": self.index,
             "sector": self.sector,
             "start": list(self.start),
             "end": list(self.end),
             "length": self.length,
         }
+        if self.amplitude_v is not None:
+            out["amplitude_v"] = self.amplitude_v
+            out["next_amplitude_v"] = self.next_amplitude_v
+        return out
 
 
 @dataclass(frozen=True)
@@ -73,6 +84,7 @@ class PlanSettings:
     step: float
     start: str  # "lower", "upper", "curve" or "x,y"
     directions_deg: tuple[float, ...] | None = None  # calibrated γ_1 … γ_m; None: the even spread from α
+    drives: str = "single"  # a DriveMode: single, pairs or steered
 
     def __post_init__(self) -> None:
         if self.directions_deg is not None:
@@ -96,11 +108,18 @@ class Plan:
     ends: FloatArray  # (n, 2)
     rules: tuple[SelectionRule, ...]
     warnings: tuple[str, ...] = field(default=())
+    #: (n, 2): per leg sector j's amplitude and its neighbour's (0: j alone); None: single drives
+    #: at the calibration's amplitude
+    amplitudes_v: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.sectors)
         if self.starts.shape != (n, 2) or self.ends.shape != (n, 2) or len(self.rules) != n:
             raise PlanningError("inconsistent plan: leg arrays differ in length")
+        if self.amplitudes_v is not None and (
+            self.amplitudes_v.shape != (n, 2) or not np.all(np.isfinite(self.amplitudes_v))
+        ):
+            raise PlanningError("inconsistent plan: the legs' amplitudes differ in length or are not finite")
         if n and (self.sectors.min() < 1 or self.sectors.max() > self.settings.sectors):
             raise PlanningError("inconsistent plan: a sector number is out of range")
         if not (np.all(np.isfinite(self.starts)) and np.all(np.isfinite(self.ends))):
@@ -109,8 +128,29 @@ class Plan:
             gap = float(np.max(np.hypot(*(self.starts[1:] - self.ends[:-1]).T)))
             if gap > 1e-9 * self.settings.epsilon:
                 raise PlanningError(f"inconsistent plan: legs are not connected (gap {gap:.3g})")
-        for array in (self.sectors, self.starts, self.ends):
-            array.flags.writeable = False
+        for array in (self.sectors, self.starts, self.ends, self.amplitudes_v):
+            if array is not None:
+                array.flags.writeable = False
+
+    @property
+    def paired(self) -> NDArray[np.bool_]:
+        """(n,): whether each leg is a pair drive."""
+        if self.amplitudes_v is None:
+            return np.zeros(len(self.sectors), dtype=bool)
+        return self.amplitudes_v[:, 1] > 0
+
+    @property
+    def drive_codes(self) -> IntArray:
+        """(n,): each leg's drive as one number: its sector j alone, or m + j for sectors j and j + 1 together."""
+        codes: IntArray = self.sectors + self.settings.sectors * self.paired.astype(np.int64)
+        return codes
+
+    def drive_labels(self) -> list[str]:
+        """Names of drive codes 1 … 2m for people: "sector 2 (165°)", "sectors 3+1 together"."""
+        m, angles = self.settings.sectors, self.settings.sector_angles_deg()
+        return [f"sector {j} ({angles[j - 1]:g}°)" for j in range(1, m + 1)] + [
+            f"sectors {j}+{j % m + 1} together" for j in range(1, m + 1)
+        ]
 
     @property
     def switching_points(self) -> int:
@@ -141,6 +181,7 @@ class Plan:
         return (float(self.ends[-1, 0]), float(self.ends[-1, 1])) if len(self.ends) else None
 
     def iter_legs(self) -> Iterator[Leg]:
+        amplitudes = self.amplitudes_v
         for i in range(self.switching_points):
             yield Leg(
                 index=i + 1,
@@ -149,6 +190,8 @@ class Plan:
                 end=(float(self.ends[i, 0]), float(self.ends[i, 1])),
                 length=float(self.lengths[i]),
                 rule=self.rules[i],
+                amplitude_v=None if amplitudes is None else float(amplitudes[i, 0]),
+                next_amplitude_v=0.0 if amplitudes is None else float(amplitudes[i, 1]),
             )
 
     @cached_property
@@ -174,6 +217,7 @@ class Plan:
             "sector_angles_deg": list(self.settings.sector_angles_deg()),
             "step": self.settings.step,
             "start": self.settings.start,
+            "drives": self.settings.drives,
             "curve": self.curve,
             "total_length": self.total_length,
             "warnings": list(self.warnings),

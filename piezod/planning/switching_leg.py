@@ -11,6 +11,10 @@ are located on a dense sampling of the offset curves in a window around the
 robot, vectorised over the sectors, and the chosen one is then refined on the
 exact curve, so every leg ends on the true boundary.
 
+With pair or steered drives (two neighbouring sectors at once, ``piezod.planning.drives``) the
+rays are the drives' directions and each leg takes the one that sees farthest along the tube;
+the paper's rules remain the fallback, and single drives are the paper's method unchanged.
+
 Pure: numpy in, a Plan out; no I/O, no global state.
 """
 
@@ -28,8 +32,9 @@ from scipy.optimize import minimize_scalar
 
 from piezod.errors import ParameterError
 from piezod.planning.curves import Curve, CurveSamples, sample_curve
+from piezod.planning.drives import Drive, DriveMode, DriveSet, SteeringArc
 from piezod.planning.plan import Plan, PlanSettings, PlanStatus, SelectionRule, direction_sign
-from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS, check_directions_deg
+from piezod.planning.sectors import MAX_SECTORS, MIN_SECTORS, check_directions_deg, sector_angles_deg
 from piezod.validation import finite_number
 
 FloatArray = NDArray[np.float64]
@@ -137,6 +142,7 @@ def plan_switching_legs(
     on_progress: Callable[[float], None] | None = None,
     directions_deg: Sequence[float] | None = None,
     rule_directions_deg: Sequence[float] | None = None,
+    drives: DriveSet | None = None,
 ) -> Plan:
     """Plan legs that follow ``curve`` within ``epsilon`` by the paper's method.
 
@@ -159,6 +165,14 @@ def plan_switching_legs(
             when not where its legs go: a closed loop that learns the robot's true directions as
             it moves keeps the rules of the calibration's, so that a sector learnt a few degrees
             past an axis does not change sides (the rays, the legs and their exits stay true).
+        drives: the robot's drives at the job's excitation, when they are pairs or steered
+            (``piezod.planning.drives``); its law's sector directions must be ``directions_deg``
+            (or the even spread from α). Each leg then goes along the direction, of those the
+            drives reach (pairs: 2m of them; steered: the sectors' and every pair's arc), that
+            sees farthest along the tube from the robot (``_visible_drive``); where that leg
+            would not move the robot on, the paper's rules choose among the fixed drives, each
+            with its own signs. The plan carries each leg's two amplitudes. None or single: the
+            paper's method, unchanged.
 
     Returns:
         The plan; its status is ``reached``, ``stuck`` or ``loop`` with the reason.
@@ -172,12 +186,30 @@ def plan_switching_legs(
     )
     if samples is None:
         samples = sample_curve(curve, epsilon / SAMPLES_PER_EPSILON)
-    settings = PlanSettings("switching-leg", epsilon, alpha_deg, sectors, step, start_label, directions)
+    mode = DriveMode.SINGLE if drives is None else drives.mode
+    if drives is not None:
+        _check_drives(drives, alpha_deg, sectors, directions)
+    settings = PlanSettings("switching-leg", epsilon, alpha_deg, sectors, step, start_label, directions, str(mode))
     rules = None if rule_directions_deg is None else check_directions_deg(rule_directions_deg, sectors)
-    planner = _Planner(samples, settings, rules)
+    planner = _Planner(samples, settings, rules, drives if mode is not DriveMode.SINGLE else None)
     if max_legs is None:
         max_legs = int(min(1000.0 * samples.length / epsilon + 1000.0, 50_000_000))
     return planner.run(start, max_legs, on_progress)
+
+
+def _check_drives(drives: DriveSet, alpha_deg: float, sectors: int, directions_deg: tuple[float, ...] | None) -> None:
+    """The drives must be of this robot: its sectors, pointing where the plan takes them to point."""
+    law = drives.law
+    planned = sector_angles_deg(alpha_deg, sectors, directions_deg)
+    actual = tuple(law.direction_deg(j) for j in range(1, law.sectors + 1))
+    if law.sectors != sectors or any(
+        min((a - b) % 360.0, (b - a) % 360.0) > 1e-9 for a, b in zip(planned, actual, strict=True)
+    ):
+        raise ParameterError(
+            f"the drives are for {law.sectors} sectors at {', '.join(f'{a:g}°' for a in actual)}, "
+            f"but the plan is for {sectors} at {', '.join(f'{a:g}°' for a in planned)}",
+            field="drives",
+        )
 
 
 def _check_parameters(
@@ -224,7 +256,11 @@ class _Planner:
     """The per-plan geometry (offset curves sampled once) and the leg loop."""
 
     def __init__(
-        self, samples: CurveSamples, settings: PlanSettings, rule_directions_deg: Sequence[float] | None = None
+        self,
+        samples: CurveSamples,
+        settings: PlanSettings,
+        rule_directions_deg: Sequence[float] | None = None,
+        drives: DriveSet | None = None,
     ) -> None:
         self.samples = samples
         self.curve = samples.curve
@@ -261,11 +297,26 @@ class _Planner:
         self.q_tolerance = 1e-12 * max(1.0, abs(self.q_start), abs(self.q_end))
         self.caps = tuple(self._cap(q, outward) for q, outward in ((self.q_start, -1.0), (self.q_end, 1.0)))
         gammas = settings.sector_angles_deg()  # eq. (5), or the calibrated directions
-        self.units = np.array([(math.cos(math.radians(g)), math.sin(math.radians(g))) for g in gammas])
-        self.unit_list = [(float(ux), float(uy)) for ux, uy in self.units]
+        rule_gammas = list(rule_directions_deg or gammas)
+        # The rays: one per sector, or one per fixed drive (pairs: each with its own direction
+        # and signs), then for steered drives one slot that each leg points where it chooses.
+        self.drives = drives
+        self.fixed_drives: tuple[Drive, ...] = () if drives is None else drives.fixed
+        self.arcs: tuple[SteeringArc, ...] = () if drives is None else drives.arcs
+        if drives is not None:
+            ray_deg = [d.direction_deg for d in self.fixed_drives]
+            rule_gammas += ray_deg[len(gammas) :]  # a pair's rule direction is its own
+            gammas = tuple(ray_deg)
+        self.fixed_rays = len(gammas)
+        self.steered_ray = self.fixed_rays if self.arcs else -1
+        #: pairs and steered drives choose each leg by how far it sees; single drives by the paper's rules
+        self.choose_visible = drives is not None and drives.mode is not DriveMode.SINGLE
+        self.steered_drive: Drive | None = None
+        units = [(math.cos(math.radians(g)), math.sin(math.radians(g))) for g in gammas]
+        self.unit_list = [(float(ux), float(uy)) for ux, uy in units] + ([(1.0, 0.0)] if self.arcs else [])
         # The sign rules see a direction near an axis as on it (AXIS_TOLERANCE_DEG), the
         # actuator's signs and its legs' alike, so that the two still agree.
-        rule_angles_deg = [_rule_angle_deg(g) for g in (rule_directions_deg or gammas)]
+        rule_angles_deg = [_rule_angle_deg(g) for g in rule_gammas]
         self.actuator_signs = [_paper_signs(g) for g in rule_angles_deg]
         # eqs. (16)-(17) for a leg along γ_j; equal to eqs. (11)-(12), so condition 1 only
         # rejects what a line (eq. 13) would offer behind the robot, which a ray never does.
@@ -276,6 +327,7 @@ class _Planner:
         self.t_min = ZERO_ROOT_FRACTION * eps
         self.min_leg = MIN_LEG_FRACTION * eps
         self._projectors: dict[tuple[int, ...], FloatArray] = {}
+        self._interval_owner: list[Drive | SteeringArc] = []  # what each reachable interval belongs to
 
     # --- geometry helpers ----------------------------------------------------------------------
 
@@ -318,6 +370,7 @@ class _Planner:
         sectors: list[int] = []
         points: list[tuple[float, float]] = [(state.x, state.y)]
         rules: list[SelectionRule] = []
+        amplitudes: list[tuple[float, float]] = []
         best_foot, stalled = state.foot_q, 0
         recent_lengths = (0.0, 0.0)
         span = self.q_end - self.q_start
@@ -337,7 +390,10 @@ class _Planner:
                     f"(stuck near {self.curve.user_parameter(best_foot)})"
                 )
                 break
-            chosen = self._next_leg(state, max(recent_lengths))
+            if self.choose_visible:
+                chosen = self._next_steered_leg(state, max(recent_lengths))
+            else:
+                chosen = self._next_leg(state, max(recent_lengths))
             if chosen is None:
                 status = PlanStatus.STUCK
                 reason = (
@@ -345,9 +401,15 @@ class _Planner:
                     f"near {self.curve.user_parameter(state.foot_q)}"
                 )
                 break
-            sector, rule, state = chosen
+            ray, rule, state = chosen
             recent_lengths = (recent_lengths[1], math.hypot(state.x - points[-1][0], state.y - points[-1][1]))
-            sectors.append(sector + 1)
+            if self.drives is None:
+                sectors.append(ray + 1)
+            else:
+                drive = self.steered_drive if ray == self.steered_ray else self.fixed_drives[ray]
+                assert drive is not None
+                sectors.append(drive.sector)
+                amplitudes.append((drive.amplitude_v, drive.next_amplitude_v))
             points.append((state.x, state.y))
             rules.append(rule)
             if state.foot_q > best_foot + self.q_tolerance:
@@ -367,6 +429,7 @@ class _Planner:
             ends=np.ascontiguousarray(path[1:]),
             rules=tuple(rules),
             warnings=self.samples.warnings,
+            amplitudes_v=None if self.drives is None else np.array(amplitudes, dtype=np.float64).reshape(-1, 2),
         )
 
     def _start_state(self, start: StartSpec) -> _State:
@@ -411,13 +474,12 @@ class _Planner:
 
     def _next_leg(self, state: _State, recent_length: float) -> tuple[int, SelectionRule, _State] | None:
         inward = state.inward
+        fixed = self.unit_list[: self.fixed_rays]
         if inward is None:
-            rays = list(range(len(self.unit_list)))
+            rays = list(range(len(fixed)))
         else:
             # a ray that leaves the tube at once is no candidate (decision 2)
-            rays = [
-                j for j, (ux, uy) in enumerate(self.unit_list) if ux * inward[0] + uy * inward[1] > INWARD_TOLERANCE
-            ]
+            rays = [j for j, (ux, uy) in enumerate(fixed) if ux * inward[0] + uy * inward[1] > INWARD_TOLERANCE]
         if not rays:
             return None
         d_x, d_y = self._function_direction(state.foot_q, state.foot_point)
@@ -444,6 +506,119 @@ class _Planner:
             # have, the robot's own crossing, or one just behind it that sampling put ahead.
             excluded.add((ray, ex.row, ex.k))
         return None
+
+    # --- steered drives: the direction that sees farthest ---------------------------------------------
+
+    def _next_steered_leg(self, state: _State, recent_length: float) -> tuple[int, SelectionRule, _State] | None:
+        """The leg along the reachable direction that sees farthest along the tube; else the rules' leg.
+
+        The direction comes from the boundary samples ahead (``_visible_drive``); the leg itself,
+        as every leg, from the ray's exact exit. Where that leg would not move the robot on along
+        the curve, the paper's rules choose among the fixed drives instead.
+        """
+        seen = self._visible_drive(state, recent_length)
+        if seen is not None:
+            drive, seen_um = seen
+            if drive in self.fixed_drives:
+                ray = self.fixed_drives.index(drive)
+            else:
+                ray = self.steered_ray
+                self.unit_list[ray] = (
+                    math.cos(math.radians(drive.direction_deg)),
+                    math.sin(math.radians(drive.direction_deg)),
+                )
+            ux, uy = self.unit_list[ray]
+            inward = state.inward
+            if inward is None or ux * inward[0] + uy * inward[1] > INWARD_TOLERANCE:
+                exits = self._first_exits(state, [ray], recent_length, set(), need_all=True, reach=seen_um)
+                ex = exits.get(ray)
+                landed = self._land(state, ray, ex) if ex is not None else None
+                if (
+                    landed is not None
+                    and (landed.x - state.x) * ux + (landed.y - state.y) * uy > self.min_leg
+                    and landed.foot_q > state.foot_q + self.q_tolerance
+                    and not (self._enters(landed, ux, uy) and not self._inside_between(state, landed))
+                ):
+                    if ray == self.steered_ray:
+                        self.steered_drive = drive
+                    return ray, SelectionRule.VISIBLE, landed
+        return self._next_leg(state, recent_length)
+
+    def _visible_drive(self, state: _State, recent_length: float) -> tuple[Drive, float] | None:
+        """The drive whose direction keeps the robot in sight of the tube the farthest ahead, and how far.
+
+        Seen from the robot, the directions that stay inside the tube past the k-th cross-section
+        (the normal at the k-th curve sample ahead) form a cone, no wider than the angles to the
+        left boundary's samples (an upper bound) and the right boundary's (a lower bound) up to
+        it; the cones narrow as k grows. Of the directions the drives reach (each single sector's,
+        each pair's arc), the one that meets the cone of the largest k is taken, at the middle of
+        that meeting; with it, the arc length to that cross-section and 2ε beyond, which holds
+        its exit. Returns None when no reachable direction passes the first cross-section.
+        """
+        assert self.drives is not None
+        n, eps = self.n, self.eps
+        i0 = min(max(int((state.foot_q - self.q_start) / self.h), 0), n - 2)
+        reference = math.atan2(float(self.samples.dy[i0]), float(self.samples.dx[i0]))  # the tangent there
+        intervals = self._reachable_intervals(reference)
+        reach = max(6.0 * eps, 2.0 * recent_length)
+        tx, ty = math.cos(reference), math.sin(reference)
+        while True:
+            i1 = min(int(np.searchsorted(self.arc, self.arc[i0] + reach)) + 1, n - 1)
+            if i1 <= i0:
+                return None
+            dx = self.boundary[0, :, i0 + 1 : i1 + 1] - state.x
+            dy = self.boundary[1, :, i0 + 1 : i1 + 1] - state.y
+            angles = np.arctan2(tx * dy - ty * dx, tx * dx + ty * dy)  # from the tangent at the foot
+            # unwrapped along each boundary: samples are ε/4 apart, so a jump of 2π is a wrap
+            steps = np.diff(angles, axis=1)
+            angles[:, 1:] = angles[:, :1] + np.cumsum(steps - (2 * np.pi) * np.round(steps / (2 * np.pi)), axis=1)
+            near = dx * dx + dy * dy < (1e-9 * eps) ** 2  # the robot's own sample bounds nothing
+            if near.any():
+                angles[0, near[0]], angles[1, near[1]] = np.inf, -np.inf
+            upper = np.minimum.accumulate(angles[0])  # non-increasing
+            lower = np.maximum.accumulate(angles[1])  # non-decreasing
+            # the cones are nested, so each interval meets a prefix of them: until the cone
+            # closes, or passes above the interval, or below it
+            closed = np.searchsorted(lower - upper, 0.0, side="right")
+            seen = np.minimum(
+                np.minimum(np.searchsorted(-upper, -intervals[:, 0], side="right"), closed),
+                np.searchsorted(lower, intervals[:, 1], side="right"),
+            )
+            best = int(seen.max())
+            if best == 0:
+                return None
+            if best < len(upper) or i1 == n - 1:
+                break
+            reach *= 2.0
+        k = best - 1
+        low = np.maximum(intervals[:, 0], lower[k])
+        high = np.minimum(intervals[:, 1], upper[k])
+        candidates = np.flatnonzero(seen == best)
+        chosen = int(candidates[np.argmax((high - low)[candidates])])
+        direction_deg = math.degrees(reference + 0.5 * (low[chosen] + high[chosen]))
+        owner = self._interval_owner[chosen]
+        drive = self.drives.steer(owner, direction_deg) if isinstance(owner, SteeringArc) else owner
+        return drive, float(self.arc[i0 + best] - self.arc[i0]) + 2.0 * eps
+
+    def _reachable_intervals(self, reference: float) -> FloatArray:
+        """(k, 2): the reachable directions as angle intervals (radians) from ``reference``, in (-π, π]."""
+        rows: list[tuple[float, float]] = []
+        owners: list[Drive | SteeringArc] = []
+        for drive in self.fixed_drives:
+            angle = _wrapped(math.radians(drive.direction_deg) - reference)
+            rows.append((angle, angle))
+            owners.append(drive)
+        for arc in self.arcs:
+            start = _wrapped(math.radians(arc.start_deg) - reference)
+            end = start + math.radians(arc.width_deg)
+            if end > math.pi:  # split where it crosses the backward direction
+                rows += [(start, math.pi), (-math.pi, end - 2 * math.pi)]
+                owners += [arc, arc]
+            else:
+                rows.append((start, end))
+                owners.append(arc)
+        self._interval_owner = owners
+        return np.array(rows, dtype=np.float64)
 
     def _enters(self, landed: _State, ux: float, uy: float) -> bool:
         """Whether a ray along (ux, uy) crosses into the tube where it lands, not out of it."""
@@ -524,13 +699,15 @@ class _Planner:
         excluded: set[tuple[int, int, int]],
         *,
         need_all: bool,
+        reach: float | None = None,
     ) -> dict[int, _Exit | None]:
         """First exits of ``rays``, widening the window until they are certain.
 
         With ``need_all`` False only the nearest exit matters: once one is certain, the
-        rays still unresolved are farther away and are left out.
+        rays still unresolved are farther away and are left out. ``reach``: how far the
+        first window looks, when known better than from the recent legs.
         """
-        reach = max(3.0 * self.eps, 1.5 * recent_length)
+        reach = max(3.0 * self.eps, 1.5 * recent_length) if reach is None else reach
         results: dict[int, _Exit | None] = {}
         pending = rays
         while pending:
@@ -554,9 +731,10 @@ class _Planner:
         key = tuple(rays)
         projector = self._projectors.get(key)
         if projector is None:
-            u = self.units[list(rays)]
+            u = np.array([self.unit_list[ray] for ray in rays], dtype=np.float64).reshape(-1, 2)
             projector = np.concatenate((np.column_stack((-u[:, 1], u[:, 0])), u))
-            self._projectors[key] = projector
+            if self.steered_ray not in rays:  # the steered ray points elsewhere every leg
+                self._projectors[key] = projector
         return projector
 
     def _exits_in_window(
@@ -786,6 +964,12 @@ class _Planner:
         )
         distance2, q_best = min((squared(q), q) for q in (lo, hi, float(result.x)))
         return q_best, math.sqrt(distance2)
+
+
+def _wrapped(angle: float) -> float:
+    """``angle`` in (-π, π]."""
+    wrapped = math.remainder(angle, 2 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
 
 
 def _swallowtails(boundary: FloatArray, forward: NDArray[np.float64]) -> NDArray[np.bool_]:

@@ -10,13 +10,14 @@ progress. No I/O and no clocks of its own: the robot passes the session and the 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import enum
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-from firmware_protocol import HostSession, Start, Stop, seq_diff
+from firmware_protocol import HostSession, LocalProtocolError, Start, Stop, seq_diff
 from piezod.control.closed_loop import ClosedLoop, Wait
 from piezod.segments import Calibration, SegmentSpec, dead_reckon
 
@@ -87,25 +88,45 @@ class JobStream:
     boot_id: int | None = None  # the board's boot when the job started: its sequence numbers are that boot's
     done_seq: int | None = None  # the last of this job's segments the board executed
     steering: ClosedLoop | None = None  # closed loop: the segments come from it, and it may replace queued ones
+    waiting: SegmentSpec | None = None  # a pair segment taken from the source, held until the pair frequency is set
 
     @property
     def all_executed(self) -> bool:
-        return self.exhausted and not self.pending
+        return self.exhausted and not self.pending and self.waiting is None
 
     def fill(self, session: HostSession, now: float, start_after_s: float) -> None:
-        """Hand the session as many segments as the board's credit allows; START once enough is queued."""
+        """Hand the session as many segments as the board's credit allows; START once enough is queued.
+
+        A pair segment waits until the board has the pair frequency it needs (PAIR_FREQUENCY, a state
+        command sent once the pair segments before it are acknowledged): a job sets it once, before its first.
+        """
         if self.finishing is not None or not session.ready:
             return
         window = session.window()
         steering = self.steering
         while window > 0 and not self.exhausted:
-            spec = next(self.specs, None) if steering is None else steering.next_spec(time.time())
+            if self.waiting is not None:
+                spec: SegmentSpec | Wait | None = self.waiting
+            else:
+                spec = next(self.specs, None) if steering is None else steering.next_spec(time.time())
             if spec is None:
                 self.exhausted = True
                 break
             if isinstance(spec, Wait):
                 break  # a closed loop with nothing to send now: the job goes on
-            seq = session.send_segment(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, now)
+            if spec.paired and session.pair_frequency_hz != spec.frequency_hz:
+                self.waiting = spec
+                if not session.pair_frequency_pending:
+                    with contextlib.suppress(LocalProtocolError):  # pair segments still unacknowledged: later
+                        session.set_pair_frequency(spec.frequency_hz, now)
+                break
+            self.waiting = None
+            if spec.paired:
+                seq = session.send_pair_segment(
+                    spec.sector, spec.amplitude_v, spec.next_amplitude_v, spec.duration_us, now
+                )
+            else:
+                seq = session.send_segment(spec.sector, spec.amplitude_v, spec.frequency_hz, spec.duration_us, now)
             if steering is not None:
                 steering.sent(seq, spec, time.time())
             self.pending.append((seq, spec))

@@ -27,6 +27,7 @@ from firmware_protocol import (
     Info,
     Limits,
     Message,
+    PairFrequency,
     Resume,
     Start,
     Status,
@@ -111,6 +112,7 @@ class Robot:
         self._command_waiters: dict[int, asyncio.Future[str | None]] = {}
         self._incompatible = ""
         self._known_limits: Limits | None = None
+        self._known_info: Info | None = None  # the board's INFO, kept while it is away
         self.needs_stop = True  # make sure the board is stopped before the first job after (re)connecting
         self.on_change: Callable[[Robot], None] | None = None  # connected, board state or ESTOP changed
         self.on_position: Callable[[float, float], None] | None = None  # the board measured the robot (µm)
@@ -238,6 +240,25 @@ class Robot:
         self._job = job
         self._wakeup.set()
         return await job.done
+
+    @property
+    def supports_pairs(self) -> bool:
+        """Whether the board takes two-sector segments (protocol 1.2), as it last said."""
+        return self.pairs_unsupported is None
+
+    @property
+    def pairs_unsupported(self) -> str | None:
+        """Why this robot cannot take pair drives now (its board's protocol), or None if it can.
+
+        A board not heard from yet is taken to: its job starts only once it answers, and is planned then.
+        """
+        info = self.session.info or self._known_info
+        if info is None or (info.protocol_major, info.protocol_minor) >= (PROTOCOL_VERSION[0], 2):
+            return None
+        return (
+            f"robot {self.name}'s board speaks protocol {info.protocol_major}.{info.protocol_minor}, "
+            "which has no two-sector segments (they came with 1.2)"
+        )
 
     @property
     def supports_truncate(self) -> bool:
@@ -440,6 +461,7 @@ class Robot:
 
     def _on_connected(self, info: Info, limits: Limits) -> None:
         self._known_limits = limits
+        self._known_info = info
         log.info(
             "robot %s: board at node %d, protocol %d.%d, firmware %d.%d.%d, %d sectors, queue %d",
             self.name, self.node_id, info.protocol_major, info.protocol_minor, info.firmware_major,
@@ -473,14 +495,16 @@ class Robot:
 
     def _on_confirmed(self, command: type[Message]) -> None:
         job = self._job
-        if command is Stop:
+        if command is PairFrequency:
+            self._wakeup.set()  # the pair segment waiting for it goes now
+        elif command is Stop:
             self.needs_stop = False
             if job is not None and job.finishing is not None:
                 self._end(job.finishing, job.finish_reason)
 
     def _on_command_failed(self, command: type[Message], reason: str) -> None:
         job = self._job
-        if job is None or command not in (Start, Stop, Truncate):
+        if job is None or command not in (Start, Stop, Truncate, PairFrequency):
             return
         if job.finishing is Outcome.COMPLETED:  # every segment was executed: the STOP was a formality
             self._end(Outcome.COMPLETED, f"{job.finish_reason} (the closing STOP failed: {reason})")

@@ -5,7 +5,15 @@ each move followed by a rest), ``calibration_segments`` turns it into segments (
 segment: encodable, and no motion by ``piezod.physics``), and ``fit_calibration`` fits every move's
 velocity to the tracker samples around it by least squares, p(t) = p0 + v·clip(t − t0, 0, T), with
 T exact (the board's µs timing) and t0 found by a 1-D search. The repeats of a sector are then
-combined, scaled to the reference excitation. Pure: numpy and scipy, no I/O, no clocks; it must not
+combined, scaled to the reference excitation.
+
+Pair drives (two neighbouring sectors at once, ``piezod.physics``) are measured by moves of each
+pair at a few ratios of the two amplitudes (``PAIR_RATIOS``). The model assumed between them: the
+pair moves by the superposition of its two sectors' velocities (as just measured) times one
+complex factor per pair, c_j = κ_j·e^(iβ_j), the same at every ratio: an interaction factor and an
+angular bias. c_j is the least squares fit over the pair's moves (closed form in complex numbers),
+and ``PairFit`` says how well it matches each measured move (direction and speed residuals), so a
+model that does not hold shows. Pure: numpy and scipy, no I/O, no clocks; it must not
 import the daemon, the links or asyncio. Fitting 12 moves at 100 Hz takes ~25 ms (~0.1 s when the
 start time must be searched for).
 """
@@ -23,6 +31,7 @@ from scipy.optimize import minimize_scalar, nnls
 
 from piezod.errors import InputError, ParameterError
 from piezod.physics import MotionLaw
+from piezod.planning.drives import quantised_v
 from piezod.segments import Calibration, SegmentSpec, split_duration_us
 from piezod.validation import finite_number
 
@@ -47,6 +56,10 @@ LOCAL_SEARCH_S = 0.1
 GUARD_S = 0.005
 #: the closure term's weight against the lengths' pull towards ``move_um`` (see ``closing_lengths_um``)
 _CLOSURE_WEIGHT = 100.0
+#: the ratios (the next sector's amplitude over the first's) at which each pair drive is measured:
+#: from near sector j to near j + 1, equal amplitudes in the middle; a plan's steered drives stay
+#: within the range measured
+PAIR_RATIOS = (0.25, 0.5, 1.0, 2.0, 4.0)
 
 
 class CalibrationDataError(InputError):
@@ -67,15 +80,27 @@ class SectorDidNotMoveError(CalibrationDataError):
 @dataclass(frozen=True)
 class CalibrationMove:
     """One move of a calibration pattern: ``sector`` (1-based) for ``length_um`` by the nominal calibration,
-    then ``rest_s`` standing still."""
+    then ``rest_s`` standing still; with ``ratio`` > 0, sector j and its neighbour together, the neighbour's
+    amplitude ``ratio`` times the first's (the larger of the two at the calibration's amplitude)."""
 
     sector: int
     length_um: float
     rest_s: float
+    ratio: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.sector, bool) or not isinstance(self.sector, int) or self.sector < 1:
             raise ParameterError(f"a move's sector must be a whole number ≥ 1, not {self.sector!r}", field="sector")
+        if finite_number(self.ratio, "ratio", ParameterError) < 0:
+            raise ParameterError(f"a pair move's ratio must be > 0, not {self.ratio:g}", field="pair_ratios")
+
+    def amplitudes_v(self, amplitude_v: float) -> tuple[float, float]:
+        """Sector j's amplitude and its neighbour's (0: alone), in 0.1 V steps, the larger at ``amplitude_v``."""
+        if self.ratio <= 0:
+            return amplitude_v, 0.0
+        if self.ratio <= 1:
+            return amplitude_v, quantised_v(amplitude_v * self.ratio)
+        return quantised_v(amplitude_v / self.ratio), amplitude_v
         if finite_number(self.length_um, "length_um", ParameterError) <= 0:
             raise ParameterError(f"a move's length must be > 0 µm, not {self.length_um:g}", field="length_um")
         if finite_number(self.rest_s, "rest_s", ParameterError) < 0:
@@ -106,22 +131,52 @@ def closing_lengths_um(directions_deg: Sequence[float], *, move_um: float) -> tu
 
 
 def calibration_moves(
-    directions_deg: Sequence[float], *, move_um: float, repeats: int, rest_s: float
+    directions_deg: Sequence[float],
+    *,
+    move_um: float,
+    repeats: int,
+    rest_s: float,
+    pair_directions_deg: Callable[[float], Sequence[float]] | None = None,
+    pair_ratios: Sequence[float] = (),
 ) -> list[CalibrationMove]:
-    """Sectors 1..m in turn, ``repeats`` times, with lengths that close the pattern (``closing_lengths_um``).
+    """Sectors 1..m in turn, ``repeats`` times, with lengths that close the pattern (``closing_lengths_um``);
+    then, for each of ``pair_ratios``, the m pairs (j, j + 1) in turn, closing as well.
 
-    ``directions_deg`` are the nominal γ_j, one per sector. Every move is followed by ``rest_s`` of
-    standing still, so that the fit sees the robot still before and after each one.
+    ``directions_deg`` are the nominal γ_j, one per sector; ``pair_directions_deg(ratio)`` the pairs'
+    nominal directions at a ratio (needed with ``pair_ratios``). Every move is followed by ``rest_s``
+    of standing still, so that the fit sees the robot still before and after each one.
     """
     lengths = closing_lengths_um(directions_deg, move_um=move_um)
     if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
         raise ParameterError(f"repeats must be a whole number ≥ 1, not {repeats!r}", field="repeats")
     if finite_number(rest_s, "rest_s", ParameterError) <= 0:
         raise ParameterError("rest_s must be > 0: the fit needs the robot still between moves", field="rest_s")
-    return [
+    moves = [
         CalibrationMove(sector, length, float(rest_s))
         for _ in range(repeats)
         for sector, length in enumerate(lengths, start=1)
+    ]
+    for ratio in pair_ratios:
+        if pair_directions_deg is None:
+            raise ParameterError("pair moves need the pairs' nominal directions", field="pair_ratios")
+        if not finite_number(ratio, "pair_ratios", ParameterError) > 0:
+            raise ParameterError(f"a pair ratio must be > 0, not {ratio:g}", field="pair_ratios")
+        pair_lengths = closing_lengths_um(pair_directions_deg(float(ratio)), move_um=move_um)
+        moves += [
+            CalibrationMove(sector, length, float(rest_s), float(ratio))
+            for sector, length in enumerate(pair_lengths, start=1)
+        ]
+    return moves
+
+
+def nominal_pair_directions_deg(calibration: Calibration, ratio: float) -> list[float]:
+    """Where each pair (j, j + 1) moves the robot at ``ratio``, by the calibration (for a closing pattern)."""
+    move = CalibrationMove(1, 1.0, 0.0, ratio)
+    amplitude, next_amplitude = move.amplitudes_v(calibration.amplitude_v)
+    law, f = calibration.law, calibration.frequency_hz
+    return [
+        math.degrees(math.atan2(*reversed(law.drive_velocity_um_s(j, amplitude, next_amplitude, f))))
+        for j in range(1, calibration.sectors + 1)
     ]
 
 
@@ -142,14 +197,17 @@ def calibration_segments(moves: Sequence[CalibrationMove], calibration: Calibrat
             raise ParameterError(
                 f"move {index} uses sector {move.sector}, but the robot has {calibration.sectors}", field="sector"
             )
-        duration_us = round(move.length_um / calibration.speed(move.sector) * 1e6)
+        amplitude, next_amplitude = move.amplitudes_v(calibration.amplitude_v)
+        speed = calibration.speed(move.sector, amplitude, next_amplitude)
+        duration_us = round(move.length_um / speed * 1e6) if speed > 0 else 0
         if not calibration.min_duration_us <= duration_us <= max_us:
+            what = f"sector {move.sector}" if move.ratio <= 0 else f"the pair from sector {move.sector}"
             raise ParameterError(
-                f"move {index} ({move.length_um:g} µm of sector {move.sector}) lasts {duration_us} µs: a calibration "
+                f"move {index} ({move.length_um:g} µm of {what}) lasts {duration_us} µs: a calibration "
                 f"move must fit one segment ({calibration.min_duration_us} to {max_us} µs); change move_um",
                 field="move_um",
             )
-        specs.append(SegmentSpec(move.sector, calibration.amplitude_v, calibration.frequency_hz, duration_us, index))
+        specs.append(SegmentSpec(move.sector, amplitude, calibration.frequency_hz, duration_us, index, next_amplitude))
         rest_us = round(move.rest_s * 1e6)
         if rest_us <= 0:
             continue
@@ -177,6 +235,33 @@ class MoveFit:
     direction_deg: float
     samples: int
     residual_rms_um: float  # per axis
+    amplitude_v: float = 0.0  # sector j's (0 in fits stored before pair drives)
+    next_amplitude_v: float = 0.0  # its neighbour's: > 0 for a pair move
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+
+@dataclass(frozen=True)
+class PairFit:
+    """A pair drive (sector j with j + 1): its measured correction to superposition, and how well it fits.
+
+    The model: v = κ·R(β)·(v_j + v_{j+1}), one κ and β for all ratios; the residuals are the measured
+    moves' direction (degrees) and relative speed against it, as root mean square and worst.
+    """
+
+    sector: int
+    gain: float  # κ
+    gain_sigma: float
+    bias_deg: float  # β
+    bias_sigma_deg: float
+    ratio_min: float
+    ratio_max: float
+    moves: int
+    direction_residual_rms_deg: float
+    direction_residual_max_deg: float
+    speed_residual_rms: float  # relative
+    speed_residual_max: float
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -211,9 +296,26 @@ class CalibrationFit:
     closure_um: float  # from where the first move began to where the last one ended
     start_t: float  # when the first segment began (Unix s), as fitted
     moves: tuple[MoveFit, ...] = ()
+    pairs: tuple[PairFit, ...] = ()  # none when no pair moves were made
 
     def __post_init__(self) -> None:
         _check_finite(self)
+
+    @property
+    def pair_gain(self) -> tuple[float, ...] | None:
+        """κ per pair, in sector order, for ``Calibration(pair_gain=...)``; None unless every pair was measured."""
+        return tuple(p.gain for p in self.pairs) if len(self.pairs) == len(self.sectors) else None
+
+    @property
+    def pair_bias_deg(self) -> tuple[float, ...] | None:
+        return tuple(p.bias_deg for p in self.pairs) if len(self.pairs) == len(self.sectors) else None
+
+    @property
+    def pair_ratio_range(self) -> tuple[float, float] | None:
+        """The ratios every pair was measured over (the narrowest), for the steered drives."""
+        if not self.pairs:
+            return None
+        return max(p.ratio_min for p in self.pairs), min(p.ratio_max for p in self.pairs)
 
     @property
     def speeds_um_s(self) -> tuple[float, ...]:
@@ -232,6 +334,7 @@ class CalibrationFit:
             "closure_um": self.closure_um,
             "start_t": self.start_t,
             "moves": [{**asdict(m), "displacement_um": list(m.displacement_um)} for m in self.moves],
+            "pairs": [asdict(p) for p in self.pairs],
         }
 
     @classmethod
@@ -242,7 +345,8 @@ class CalibrationFit:
             moves = tuple(
                 MoveFit(**{**m, "displacement_um": tuple(m["displacement_um"])}) for m in document.get("moves", ())
             )
-            return cls(sectors, document["residual_rms_um"], document["closure_um"], document["start_t"], moves)
+            pairs = tuple(PairFit(**p) for p in document.get("pairs", ()))
+            return cls(sectors, document["residual_rms_um"], document["closure_um"], document["start_t"], moves, pairs)
         except (KeyError, TypeError) as err:
             raise InputError(f"not a calibration fit: {err}") from err
 
@@ -274,6 +378,7 @@ class _Move:
     leg: int
     sector: int
     amplitude_v: float
+    next_amplitude_v: float  # > 0: a pair move
     frequency_hz: float
     offset_s: float  # its first segment's start, after the first segment's start, by the schedule
     pieces: tuple[tuple[float, float], ...]  # (start after the move's start, duration) per segment, s
@@ -301,8 +406,8 @@ def _schedule(segments: Sequence[SegmentSpec], dead_time_us: int) -> tuple[list[
         pieces = tuple((start_s - first_s, spec.duration_us / 1e6) for spec, start_s in group)
         last_end = pieces[-1][0] + pieces[-1][1]
         move = _Move(
-            len(moves) + 1, first.leg, first.sector, first.amplitude_v, first.frequency_hz, first_s,
-            pieces, sum(d for _, d in pieces), last_end,
+            len(moves) + 1, first.leg, first.sector, first.amplitude_v, first.next_amplitude_v, first.frequency_hz,
+            first_s, pieces, sum(d for _, d in pieces), last_end,
         )  # fmt: skip
         moves.append(move)
         group.clear()
@@ -310,11 +415,11 @@ def _schedule(segments: Sequence[SegmentSpec], dead_time_us: int) -> tuple[list[
     for spec in segments:
         if spec.duration_us <= 0:
             raise InputError(f"segment of leg {spec.leg} has a duration of {spec.duration_us} µs", field="segments")
-        if spec.amplitude_v > 0:
+        if spec.amplitude_v > 0 or spec.next_amplitude_v > 0:
             head = group[0][0] if group else None
-            if head is not None and (head.leg, head.sector, head.amplitude_v, head.frequency_hz) != (
-                spec.leg, spec.sector, spec.amplitude_v, spec.frequency_hz,
-            ):  # fmt: skip
+            if head is not None and (
+                head.leg, head.sector, head.amplitude_v, head.next_amplitude_v, head.frequency_hz
+            ) != (spec.leg, spec.sector, spec.amplitude_v, spec.next_amplitude_v, spec.frequency_hz):  # fmt: skip
                 close()
             group.append((spec, at_s))
         else:
@@ -448,7 +553,13 @@ def _window(move: _Move, data: FloatArray, window: tuple[float, float]) -> tuple
 
 
 def _move_name(move: _Move) -> str:
-    return f"move {move.index} (sector {move.sector}, leg {move.leg})"
+    what = f"sector {move.sector}" if move.next_amplitude_v <= 0 else f"the pair from sector {move.sector}"
+    return f"move {move.index} ({what}, leg {move.leg})"
+
+
+def _expected_speed_um_s(move: _Move, law: MotionLaw) -> float:
+    """What the law expects of the move's excitation, a pair's too."""
+    return math.hypot(*law.drive_velocity_um_s(move.sector, move.amplitude_v, move.next_amplitude_v, move.frequency_hz))
 
 
 def _search_start(move: _Move, t: FloatArray, y: FloatArray, guess_t: float, search_s: float) -> float:
@@ -532,7 +643,7 @@ def fit_calibration(
         raise InputError("noise_um must be ≥ 0", field="noise_um")
     data = _check_samples(samples)
     moves, end_s = _schedule(segments, dead_time_us)
-    moved_sectors = {m.sector for m in moves}
+    moved_sectors = {m.sector for m in moves if m.next_amplitude_v <= 0}
     missing = [j for j in range(1, law.sectors + 1) if j not in moved_sectors]
     if missing:
         raise InputError(
@@ -541,9 +652,9 @@ def fit_calibration(
             field="segments",
         )
     for m in moves:
-        if law.speed_um_s(m.sector, m.amplitude_v, m.frequency_hz) <= 0:
+        if _expected_speed_um_s(m, law) <= 0:
             raise InputError(
-                f"move {m.index}: the law gives sector {m.sector} no speed at {m.amplitude_v:g} V, "
+                f"{_move_name(m)}: the law gives it no speed at {m.amplitude_v:g} V, "
                 f"{m.frequency_hz:g} Hz (below its threshold, or not a sector of the robot)",
                 field="segments",
             )
@@ -589,7 +700,9 @@ def fit_calibration(
     move_fits: list[MoveFit] = []
     for m, f in zip(moves, fitted, strict=True):
         speed = float(np.hypot(*f.v))
-        ratio = law.speeds_um_s[m.sector - 1] / law.speed_um_s(m.sector, m.amplitude_v, m.frequency_hz)
+        # to the reference excitation: a pair's by its first sector's scale (both share the frequency)
+        ratio = law.speeds_um_s[m.sector - 1] / law.speed_um_s(m.sector, max(m.amplitude_v, m.next_amplitude_v),
+                                                              m.frequency_hz)  # fmt: skip
         move_fits.append(
             MoveFit(
                 index=m.index, leg=m.leg, sector=m.sector, start_t=f.start_t, duration_s=m.motion_s,
@@ -597,11 +710,23 @@ def fit_calibration(
                 displacement_sigma_um=f.v_sigma * m.motion_s, speed_um_s=speed, reference_speed_um_s=speed * ratio,
                 direction_deg=_direction_deg(f.v), samples=f.samples,
                 residual_rms_um=float(np.sqrt(np.mean(f.residuals**2))),
+                amplitude_v=m.amplitude_v, next_amplitude_v=m.next_amplitude_v,
             )
         )  # fmt: skip
+    fits = list(zip(move_fits, fitted, strict=True))
     sectors = tuple(
-        _combine(j, [(mf, f) for mf, f in zip(move_fits, fitted, strict=True) if mf.sector == j], law)
+        _combine(j, [(mf, f) for mf, f in fits if mf.sector == j and mf.next_amplitude_v <= 0], law)
         for j in range(1, law.sectors + 1)
+    )
+    measured = MotionLaw(
+        law.sectors, law.alpha_deg, tuple(sf.speed_um_s for sf in sectors), law.reference_amplitude_v,
+        law.reference_frequency_hz, law.resonance_hz, law.quality_factor, law.threshold_v,
+        directions_deg=tuple(sf.direction_deg for sf in sectors),
+    )  # fmt: skip
+    pairs = tuple(
+        _fit_pair(j, [(mf, f) for mf, f in fits if mf.sector == j and mf.next_amplitude_v > 0], measured, moves)
+        for j in range(1, law.sectors + 1)
+        if any(mf.sector == j and mf.next_amplitude_v > 0 for mf in move_fits)
     )
     residuals = np.concatenate([f.residuals for f in fitted])
     first, last = fitted[0], fitted[-1]
@@ -612,13 +737,14 @@ def fit_calibration(
         closure_um=float(np.hypot(*(end_um - first.p0))),
         start_t=first.start_t - moves[0].offset_s,
         moves=tuple(move_fits),
+        pairs=pairs,
     )
 
 
 def _moved(move: _Move, fit: _Fitted, law: MotionLaw) -> bool:
     """Whether the move's displacement stands out of its uncertainty and is not negligible by the law."""
     distance_um = float(np.hypot(*fit.v)) * move.motion_s
-    expected_um = law.speed_um_s(move.sector, move.amplitude_v, move.frequency_hz) * move.motion_s
+    expected_um = _expected_speed_um_s(move, law) * move.motion_s
     return distance_um >= max(MOVED_SIGMAS * fit.v_sigma * move.motion_s, MOVED_FRACTION * expected_um)
 
 
@@ -636,6 +762,47 @@ def _did_not_move(dead: Sequence[tuple[_Move, _Fitted]], moves: Sequence[_Move])
             "is its electrode connected?"
         )
     return SectorDidNotMoveError(" ".join(sentences), sectors=tuple(sectors))
+
+
+def _fit_pair(
+    sector: int, fits: Sequence[tuple[MoveFit, _Fitted]], measured: MotionLaw, moves: Sequence[_Move]
+) -> PairFit:
+    """κ and β of one pair: v_i ≈ c·s_i in complex numbers (s_i: the superposition of the two sectors'
+    measured velocities at move i's amplitudes), c = Σ conj(s_i)·v_i / Σ |s_i|², by least squares."""
+    by_index = {m.index: m for m in moves}
+    measured_v = np.array([complex(*f.v) for _, f in fits])
+    superposed = []
+    for mf, _ in fits:
+        move = by_index[mf.index]
+        first = measured.velocity_um_s(sector, move.amplitude_v, move.frequency_hz)
+        second = measured.velocity_um_s(measured.next_sector(sector), move.next_amplitude_v, move.frequency_hz)
+        superposed.append(complex(first[0] + second[0], first[1] + second[1]))
+    s = np.array(superposed)
+    c = complex(np.sum(np.conj(s) * measured_v) / np.sum(np.abs(s) ** 2))
+    predicted = c * s
+    direction_residual = np.degrees(np.angle(measured_v / predicted))
+    speed_residual = np.abs(measured_v) / np.abs(predicted) - 1.0
+    n = len(fits)
+    # c's uncertainty from the residuals' scatter (2n real equations, 2 unknowns), and never below the
+    # moves' own least squares
+    misfit = float(np.sum(np.abs(measured_v - predicted) ** 2))
+    sigma_v = max(math.sqrt(misfit / max(2 * n - 2, 1)), max(f.v_sigma for _, f in fits))
+    sigma_c = sigma_v / math.sqrt(float(np.sum(np.abs(s) ** 2)))
+    ratios = [mf.next_amplitude_v / mf.amplitude_v for mf, _ in fits if mf.amplitude_v > 0]
+    return PairFit(
+        sector=sector,
+        gain=abs(c),
+        gain_sigma=sigma_c,
+        bias_deg=math.degrees(math.atan2(c.imag, c.real)),
+        bias_sigma_deg=math.degrees(sigma_c / abs(c)),
+        ratio_min=min(ratios),
+        ratio_max=max(ratios),
+        moves=n,
+        direction_residual_rms_deg=float(np.sqrt(np.mean(direction_residual**2))),
+        direction_residual_max_deg=float(np.max(np.abs(direction_residual))),
+        speed_residual_rms=float(np.sqrt(np.mean(speed_residual**2))),
+        speed_residual_max=float(np.max(np.abs(speed_residual))),
+    )
 
 
 def _combine(sector: int, moves: Sequence[tuple[MoveFit, _Fitted]], law: MotionLaw) -> SectorFit:

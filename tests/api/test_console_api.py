@@ -104,7 +104,7 @@ async def test_a_bad_window_is_refused_with_its_field(
 
 async def test_geometry_of_what_is_not_a_curve_job(api: httpx.AsyncClient) -> None:
     assert (await api.get("/v1/jobs/999/geometry")).status_code == 404
-    calibration = await api.post("/v1/robots/stage/calibrate", json={"repeats": 1})
+    calibration = await api.post("/v1/robots/stage/calibrate", json={"repeats": 1, "pair_ratios": []})
     answer = await api.get(f"/v1/jobs/{calibration.json()['id']}/geometry")
     assert answer.status_code == 409 and "calibration" in answer.json()["detail"]
 

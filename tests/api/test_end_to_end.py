@@ -65,7 +65,11 @@ FINISHED = {"completed", "cancelled", "estopped", "failed", "interrupted"}
 
 def board_reports_holding(server: Server, job_id: int, reports: int, timeout_s: float = 10.0) -> int:
     """Wait for ``reports`` more STATUS reports of the board (two frames each: STATUS, POSITION), every one of
-    them showing it in HOLD with nothing more executed; returns the job's executed count, which did not move."""
+    them showing it in HOLD with nothing more executed; returns the job's executed count, which did not move.
+
+    A job's progress is recorded ten times a second: what the board executed before the HOLD reaches the job's
+    count within a tenth of a second, so the count is read once it has had three of those to settle."""
+    time.sleep(0.3)
     first = server.http.get("/v1/robots/stage").json()
     done = server.http.get(f"/v1/jobs/{job_id}").json()["progress"]["segments_done"]
     deadline = time.monotonic() + timeout_s

@@ -265,8 +265,9 @@ def test_status_shows_where_the_robot_is_measured_and_estimated(daemon: Daemon) 
 
 
 def test_calibrate_zero_and_reset_from_the_command_line(daemon: Daemon) -> None:
-    done = cli(daemon, "calibrate", ROBOT, "--repeats", "2")
+    done = cli(daemon, "calibrate", ROBOT, "--repeats", "2", "--pair-ratios", "0.5", "1", "2")
     assert done.returncode == 0, done.stdout + done.stderr
+    assert "sectors 3+1: κ " in done.stdout and "steered between ratios 0.5 and 2" in done.stdout, done.stdout
     found = re.search(r"job (\d+) completed: calibrated from \d+ samples: sector 1 at", done.stdout)
     assert found, done.stdout
     assert f"{ROBOT}: calibration in force: measured by job" in done.stdout and "sector 3:" in done.stdout
@@ -515,7 +516,7 @@ def test_job_bodies_from_the_plan_flags(tmp_path: Path) -> None:
     parametric = body(
         *("--x-expr", "cos(t)", "--y-expr", "sin(t)", "--t-start", "0", "--t-end", "3"),
         *("--epsilon", "0.05", "--alpha", "45", "--sectors", "6", "--start", "1,2", "--step", "0.2"),
-        *("--amplitude", "30", "--frequency", "24000", "--name", "arc"),
+        *("--amplitude", "30", "--frequency", "24000", "--name", "arc", "--drives", "steered"),
     )
     assert parametric == {
         "curve": {"kind": "parametric", "x": "cos(t)", "y": "sin(t)", "t_start": 0.0, "t_end": 3.0},
@@ -527,6 +528,7 @@ def test_job_bodies_from_the_plan_flags(tmp_path: Path) -> None:
         "amplitude_v": 30.0,
         "frequency_hz": 24000,
         "name": "arc",
+        "drives": "steered",
     }
     assert body("--expr", "x", "--x-start", "0", "--x-end", "1", "--tracking", "open")["tracking"] == "open"
     with pytest.raises(SystemExit):

@@ -156,3 +156,21 @@ def test_plan_with_measured_directions() -> None:
     assert document["status"] == "reached" and document["sector_angles_deg"] == [0.0, 123.6, 237.2]
     refused = piezod("plan", "--expr", "sin(x)", "--x-start", "0", "--x-end", "1", "--directions", "0", "10", "20")
     assert refused.returncode == 2 and "one half-plane" in refused.stderr and "Traceback" not in refused.stderr
+
+
+def test_plan_with_steered_drives_and_its_emulated_run(tmp_path: Path) -> None:
+    plot = tmp_path / "steered.png"
+    result = piezod("plan", "--expr", "sin(x)", "--x-start", str(-math.pi), "--x-end", str(math.pi),
+                    "--epsilon", "0.1", "--alpha", "45", "--drives", "steered", "--pair-gain", "0.85",
+                    "--pair-bias-deg", "3", "--emulate", "--json", "--plot", str(plot))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    document = json.loads(result.stdout)
+    assert document["drives"] == "steered" and document["switching_points"] < 38 / 2
+    pairs = [leg for leg in document["legs"] if leg["next_amplitude_v"] > 0]
+    assert pairs and all(max(leg["amplitude_v"], leg["next_amplitude_v"]) == 40.0 for leg in pairs)
+    assert document["emulated"]["inside"]
+    assert plot.read_bytes().startswith(b"\x89PNG")
+    table = piezod("plan", "--expr", "sin(x)", "--x-start", "-3", "--x-end", "3", "--drives", "pairs")
+    assert "drives: pairs" in table.stdout and "40.0:40.0 V" in table.stdout, table.stdout
+    wrong = piezod("plan", "--expr", "x", "--x-start", "0", "--x-end", "1", "--drives", "both")
+    assert wrong.returncode == 2 and "invalid choice: 'both'" in wrong.stderr

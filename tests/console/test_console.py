@@ -45,6 +45,11 @@ def sine_job(http: httpx.Client, half_periods: float = 2, epsilon_um: float = 10
 
 def amber_pixels(console: Console, plot: str) -> int:
     """How much of the plot's canvas is drawn in the measured path's colour."""
+    return colour_pixels(console, plot, AMBER)
+
+
+def colour_pixels(console: Console, plot: str, colour: tuple[int, int, int]) -> int:
+    """How much of the plot's canvas is drawn in ``colour``."""
     count: int = console.page.evaluate(
         """([selector, [r, g, b]]) => {
             const canvas = document.querySelector(selector + " canvas");
@@ -55,7 +60,7 @@ def amber_pixels(console: Console, plot: str) -> int:
             }
             return n;
         }""",
-        [plot, AMBER],
+        [plot, colour],
     )
     return count
 
@@ -511,4 +516,32 @@ def test_a_double_click_on_submit_submits_once(console: Console, server: Server)
     page.wait_for_url(re.compile(r"#/live/\d+$"))
     page.wait_for_timeout(500)
     assert server.http.get("/v1/jobs", params={"limit": 1}).json()["total"] == before + 1
+    console.check()
+
+
+def test_steered_drives_from_the_form_are_previewed_run_and_drawn_by_drive(console: Console, server: Server) -> None:
+    page = console.page
+    console.open("#/submit")
+    page.fill("input[name=expr]", "100*sin(x/100)")
+    page.fill("input[name=x_start]", "-314.159")
+    page.fill("input[name=x_end]", "314.159")
+    page.fill("input[name=epsilon_um]", "10")
+    page.select_option("select[name=drives]", "steered")
+    expect(page.locator("#submit-summary")).to_contain_text("steered:", timeout=10_000)
+    expect(page.locator("#submit-plot")).to_contain_text("together")  # the legend names the pairs
+    page.wait_for_timeout(200)  # the frame after the preview
+    pair_colours = [(140, 86, 75), (23, 190, 207), (227, 119, 194)]  # the pairs 1+2, 2+3, 3+1
+    assert sum(colour_pixels(console, "#submit-plot", colour) for colour in pair_colours) > 200
+    console.shot("submit-steered")
+    page.click("#submit-go")
+    page.wait_for_url(re.compile(r"#/live/\d+$"))
+    job_id = int(page.url.rsplit("/", 1)[1])
+    job = wait_for(server.http, job_id, FINISHED)
+    assert job["state"] == "completed", job["reason"]
+    assert job["request"]["drives"] == "steered" and job["plan"]["pair_legs"] > 0
+    console.open(f"#/jobs/{job_id}")
+    expect(page.locator("#job-facts")).to_contain_text(f"steered: {job['plan']['pair_legs']} of")
+    page.wait_for_function("() => window.piezod.views.job?.plot?.geometry?.drive_labels?.length === 6")
+    expect(page.locator("#job-plot")).to_contain_text("sectors 3+1 together")
+    console.shot("job-steered")
     console.check()

@@ -14,8 +14,13 @@ from firmware_protocol import BoardConfig, BoardState, FaultCode, Hold, Resume, 
 from firmware_protocol.session import BoardFaulted, BoardReset
 from piezod.emulator.board import Emulator, EmulatorConfig
 from piezod.emulator.motion import MotionConfig, MotionModel
+from piezod.emulator.trial import emulate_plan, motion_for
+from piezod.errors import InputError
 from piezod.links.loopback import LoopbackLink
-from piezod.segments import SegmentSpec
+from piezod.planning.curves import FunctionCurve
+from piezod.planning.switching_leg import plan_switching_legs
+from piezod.planning.tube import check_path
+from piezod.segments import Calibration, SegmentSpec
 
 from .driver import HostDriver
 
@@ -219,3 +224,43 @@ async def test_execution_log_is_written_as_csv(tmp_path) -> None:  # type: ignor
     rows = list(csv.DictReader(path.open()))
     assert [int(r["seq"]) for r in rows if r["completed"] == "1"] == list(range(25))
     assert float(rows[-1]["end_x_um"]) == pytest.approx(emulator.log[-1].end_um[0], abs=1e-6)
+
+
+# --- two sectors at once -------------------------------------------------------------------------------------
+
+
+def test_a_pair_moves_by_the_sum_of_its_sectors_scaled_and_turned() -> None:
+    ideal = MotionModel(MotionConfig(sectors=3, speed_um_s=(100.0, 200.0, 300.0)))
+    (vx, vy), _ = ideal.segment_motion(1, 40.0, 25_000, next_amplitude_v=20.0)
+    # sector 1 at 100 µm/s along 0°, sector 2 at half its 200 µm/s along 120°
+    assert (vx, vy) == pytest.approx((100.0 + 100.0 * math.cos(math.radians(120)), 100.0 * math.sin(math.radians(120))))
+    real = MotionModel(MotionConfig(sectors=3, pair_interaction=(0.8, 1.0, 1.0), pair_bias_deg=(5.0, 0.0, 0.0),
+                                    direction_offset_deg=(0.0, 2.0, 0.0)))  # fmt: skip
+    (rx, ry), _ = real.segment_motion(1, 40.0, 25_000, next_amplitude_v=40.0)
+    sum_x = 200.0 + 200.0 * math.cos(math.radians(122.0))  # the true directions add, then interact
+    sum_y = 200.0 * math.sin(math.radians(122.0))
+    assert math.hypot(rx, ry) == pytest.approx(0.8 * math.hypot(sum_x, sum_y))
+    assert math.degrees(math.atan2(ry, rx)) == pytest.approx(math.degrees(math.atan2(sum_y, sum_x)) + 5.0)
+    # the last sector pairs with the first; one of the two below the threshold: no interaction
+    (lx, ly), _ = real.segment_motion(3, 40.0, 25_000, next_amplitude_v=2.0)
+    assert math.degrees(math.atan2(ly, lx)) % 360 == pytest.approx(240.0)
+
+
+def test_pair_settings_are_checked() -> None:
+    with pytest.raises(InputError, match="pair_interaction needs one value or one per pair"):
+        MotionConfig(sectors=3, pair_interaction=(1.0, 0.9))
+    with pytest.raises(InputError, match="pair_bias_deg"):
+        MotionConfig(pair_bias_deg=(120.0,))
+
+
+def test_a_steered_plan_runs_on_the_board_as_pair_segments_and_ends_where_planned() -> None:
+    calibration = Calibration(speed_um_s=(200.0,), threshold_v=5.0, pair_gain=(0.85,) * 3, pair_bias_deg=(3.0,) * 3)
+    plan = plan_switching_legs(FunctionCurve("sin(x)", -3.0, 3.0), epsilon=0.1, alpha_deg=0.0,
+                               drives=calibration.drive_set("steered"))  # fmt: skip
+    trial = emulate_plan(plan, calibration, motion=motion_for(calibration), execution_speed=100.0)
+    pairs = [e for e in trial.executions if e.next_amplitude_v > 0]
+    assert len(pairs) == int(plan.paired.sum()) and {e.frequency_hz for e in pairs} == {25_000}
+    assert plan.end_point is not None
+    assert math.dist(tuple(trial.path_um[-1]), plan.end_point) < 1e-3
+    report = check_path(FunctionCurve("sin(x)", -3.0, 3.0), trial.path_um[:-1], trial.path_um[1:], 0.1)
+    assert report.max_distance <= 0.1 + 1e-3  # ε, and whole µs of 200 µm/s

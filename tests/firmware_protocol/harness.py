@@ -12,12 +12,12 @@ import random
 from dataclasses import dataclass, field
 
 from firmware_protocol import (
+    AnySegment,
     BoardConfig,
     BoardSession,
     HostConfig,
     HostSession,
     Message,
-    Segment,
     SerialDecoder,
     Start,
     decode_can,
@@ -99,7 +99,8 @@ class Transfer:
     now: float = 0.0
     step_s: float = 0.0002
     executed: list[int] = field(default_factory=list)  # the board's execution log: seqs in order
-    executed_segments: list[Segment] = field(default_factory=list)  # the same, whole segments
+    executed_segments: list[AnySegment] = field(default_factory=list)  # the same, whole segments
+    executed_frequencies_hz: list[int] = field(default_factory=list)  # what each ran at (a pair's: latched)
     host_events: list[Event] = field(default_factory=list)
     board_events: list[Event] = field(default_factory=list)
     host_alive: bool = True
@@ -147,6 +148,7 @@ class Transfer:
             self._progress = 0.0
             self.executed.append(segment.seq)
             self.executed_segments.append(segment)
+            self.executed_frequencies_hz.append(self.board.frequency_hz_of(segment))
             self.board.segment_finished(segment.seq, self.now)
 
     def run_until(self, condition, timeout_s: float = 30.0) -> bool:  # type: ignore[no-untyped-def]

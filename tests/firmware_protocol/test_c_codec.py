@@ -35,6 +35,7 @@ from firmware_protocol.messages import (
     Message,
     MessageType,
     NackReason,
+    message_class,
 )
 from firmware_protocol.serial_framing import DELIMITER, END, crc16, stuff
 
@@ -46,6 +47,8 @@ CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2"]
 
 # the codes of piezod_protocol.h
 ERR_UNKNOWN_TYPE, ERR_BAD_LENGTH, ERR_BAD_FIELD, ERR_BAD_NODE, ERR_BAD_ID = -1, -2, -3, -4, -5
+#: the C code of SEGMENT's variant PAIR_SEGMENT: not a wire type, sent as PZ_WIRE_TYPE(code) = 0x06
+PZ_TYPE_PAIR_SEGMENT = 0x40 | MessageType.SEGMENT
 
 pytestmark = pytest.mark.skipif(GCC is None, reason="gcc is not installed, so the C codec cannot be compiled")
 
@@ -90,7 +93,7 @@ def check(exe: Path, cases: Iterable[tuple[str, str]]) -> int:
 
 def describe(node: int, message: Message) -> str:
     fields = " ".join(f"{spec.name}={raw}" for spec, raw in zip(message.LAYOUT, message.raw(), strict=True))
-    return f"OK {message.TYPE.name} node={node} {fields}"
+    return f"OK {message.NAME} node={node} {fields}"
 
 
 def can_command(arbitration_id: int, data: bytes) -> str:
@@ -119,7 +122,7 @@ def expected_can(arbitration_id: int, data: bytes) -> str:
     except DecodeError:
         if not 0 <= arbitration_id <= 0x7FF:
             return f"ERR {ERR_BAD_ID}"
-        cls = BY_TYPE.get(arbitration_id >> 5)
+        cls = message_class(arbitration_id >> 5, data)
         if cls is None:
             return f"ERR {ERR_UNKNOWN_TYPE}"
         if arbitration_id & 31 == BROADCAST_NODE and cls.DIRECTION is not Direction.HOST_TO_BOARD:
@@ -191,7 +194,8 @@ def test_header_constants_match_messages_py() -> None:
     for prefix, kind in (("TYPE", MessageType), ("STATE", BoardState), ("FAULT", FaultCode), ("FAULTS", Faults),
                          ("NACK", NackReason)):  # fmt: skip
         expected |= {f"PZ_{prefix}_{name}": int(member) for name, member in kind.__members__.items()}
-    expected |= {"PZ_TYPE_COUNT": len(MESSAGE_CLASSES), "PZ_BROADCAST_NODE": BROADCAST_NODE}
+    expected |= {"PZ_TYPE_COUNT": len(BY_TYPE), "PZ_BROADCAST_NODE": BROADCAST_NODE}
+    expected |= {"PZ_TYPE_PAIR_SEGMENT": PZ_TYPE_PAIR_SEGMENT}
     expected |= {"PZ_PROTOCOL_MAJOR": fp.PROTOCOL_VERSION[0], "PZ_PROTOCOL_MINOR": fp.PROTOCOL_VERSION[1]}
     assert {name: defines.get(name) for name in expected} == expected
     # and nothing in the header's enumerations that Python does not have
@@ -236,7 +240,7 @@ def test_golden_vectors(fp_check: Path) -> None:
         cases.append((can_command(vector["can_id"], can_data), describe(node, message)))
         cases.append((f"serial {serial.hex()}", describe(node, message)))
         cases.append(
-            (encode_command(cls.TYPE.name, node, raws), f"{vector['can_id']} {vector['can_data']} {vector['serial']}")
+            (encode_command(cls.NAME, node, raws), f"{vector['can_id']} {vector['can_data']} {vector['serial']}")
         )
     assert {v["message"] for v in VECTORS} == set(BY_NAME)
     assert check(fp_check, cases) == 3 * len(VECTORS)
@@ -258,13 +262,13 @@ def test_random_messages_round_trip(fp_check: Path) -> None:
             message, raws = random_message(rng, cls)
             node = random_node(rng, cls)
             for name, raw in raws.items():
-                seen.setdefault((cls.TYPE.name, name), set()).add(raw)
-            nodes.setdefault(cls.TYPE.name, set()).add(node)
+                seen.setdefault((cls.NAME, name), set()).add(raw)
+            nodes.setdefault(cls.NAME, set()).add(node)
             arbitration_id, data = fp.encode_can(message, node)
             serial = fp.encode_serial(message, node)
             assert fp.decode_can(arbitration_id, data) == (node, message)
             assert fp.decode_frame(serial[:-2]) == (node, message)
-            cases.append((encode_command(cls.TYPE.name, node, raws), encoded(message, node)))
+            cases.append((encode_command(cls.NAME, node, raws), encoded(message, node)))
             cases.append((can_command(arbitration_id, data), describe(node, message)))
             cases.append((f"serial {serial.hex()}", describe(node, message)))
             if reserved and rng.random() < 0.5:
@@ -281,16 +285,16 @@ def test_random_messages_round_trip(fp_check: Path) -> None:
     # signed values, every enumeration member, and broadcast for every host-to-board type
     for cls in MESSAGE_CLASSES:
         for spec in cls.LAYOUT:
-            values = seen[(cls.TYPE.name, spec.name)]
+            values = seen[(cls.NAME, spec.name)]
             choices = valid_raws(spec)
             if choices is not None:
-                assert values == set(choices), (cls.TYPE.name, spec.name)
+                assert values == set(choices), (cls.NAME, spec.name)
             else:
-                assert {spec.raw_minimum, spec.raw_maximum} <= values, (cls.TYPE.name, spec.name)
+                assert {spec.raw_minimum, spec.raw_maximum} <= values, (cls.NAME, spec.name)
             if spec.signed:
                 assert min(values) < 0 < max(values)
-        assert (BROADCAST_NODE in nodes[cls.TYPE.name]) == (cls.DIRECTION is Direction.HOST_TO_BOARD)
-        assert {0, 30} <= nodes[cls.TYPE.name]
+        assert (BROADCAST_NODE in nodes[cls.NAME]) == (cls.DIRECTION is Direction.HOST_TO_BOARD)
+        assert {0, 30} <= nodes[cls.NAME]
     assert per_type * len(MESSAGE_CLASSES) >= 2000
     check(fp_check, cases)
 
@@ -310,7 +314,7 @@ def _payload(name: str, **raws: int) -> tuple[int, bytes]:
 
 
 INVALID_CAN: list[tuple[str, int, bytes, int]] = [
-    ("unknown type 0x12", 0x12 << 5, b"\x00", ERR_UNKNOWN_TYPE),
+    ("unknown type 0x13", 0x13 << 5, b"\x00", ERR_UNKNOWN_TYPE),
     ("unknown type 0x3F, broadcast", 0x3F << 5 | 31, bytes(8), ERR_UNKNOWN_TYPE),
     ("unknown type with a wrong length too", 0x20 << 5, b"", ERR_UNKNOWN_TYPE),
     ("identifier beyond 11 bits", 0x800, b"\x00", ERR_BAD_ID),
@@ -323,12 +327,20 @@ INVALID_CAN: list[tuple[str, int, bytes, int]] = [
     ("ACK with 4 bytes", 5 << 5, bytes(4), ERR_BAD_LENGTH),
     ("TRUNCATE with 2 bytes", 0x11 << 5, bytes(2), ERR_BAD_LENGTH),
     ("TRUNCATE with 4 bytes, broadcast", 0x11 << 5 | 31, bytes(4), ERR_BAD_LENGTH),
+    ("PAIR_FREQUENCY with 3 bytes", 0x12 << 5, bytes.fromhex("01a861"), ERR_BAD_LENGTH),
+    ("PAIR_FREQUENCY with 5 bytes, broadcast", 0x12 << 5 | 31, bytes.fromhex("01a8610000"), ERR_BAD_LENGTH),
+    ("PAIR_SEGMENT with 7 bytes", 6 << 5, bytes.fromhex("02000632648813"), ERR_BAD_LENGTH),
+    ("SEGMENT of 1 byte: the variant field reads as 0", 6 << 5, b"\x01", ERR_BAD_LENGTH),
     ("GET_INFO with 8 bytes", 14 << 5, bytes(8), ERR_BAD_LENGTH),
     ("ACK from the broadcast node", 5 << 5 | 31, bytes(5), ERR_BAD_NODE),
     ("STATUS from the broadcast node, wrong length too", 11 << 5 | 31, bytes(3), ERR_BAD_NODE),
 ]
 INVALID_FIELDS: list[tuple[str, str, dict[str, int]]] = [
+    # sector 0 marks a PAIR_SEGMENT, here one whose own sector (bits 17-20, amplitude 0) is 0
     ("SEGMENT sector 0", "SEGMENT", {"sector": 0, "duration_us": 1}),
+    ("PAIR_SEGMENT sector 0", "PAIR_SEGMENT", {"sector": 0, "duration_us": 1}),
+    ("PAIR_SEGMENT duration 0", "PAIR_SEGMENT", {"sector": 3, "duration_us": 0}),
+    ("PAIR_FREQUENCY frequency 0", "PAIR_FREQUENCY", {"frequency_hz": 0}),
     ("SEGMENT duration 0", "SEGMENT", {"sector": 1, "duration_us": 0}),
     ("STATUS state 5", "STATUS", {"state": 5}),
     ("STATUS state 15", "STATUS", {"state": 15}),
@@ -416,6 +428,19 @@ def test_invalid_messages_are_not_encoded(fp_check: Path) -> None:
         ("ESTOP", 1, {"counter": -1}, ERR_BAD_FIELD),
         ("TRUNCATE", 1, {"from_seq": 8192}, ERR_BAD_FIELD),
         ("TRUNCATE", 1, {"command": 256}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 1, {"variant": 1}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 1, {"variant": 15}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 1, {"sector": 0}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 1, {"sector": 16}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 1, {"amplitude_v": 1024}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 1, {"next_amplitude_v": 1024}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 1, {"duration_us": 0}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 1, {"duration_us": 1 << 20}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 31, {"seq": 8192}, ERR_BAD_FIELD),
+        ("PAIR_SEGMENT", 32, {}, ERR_BAD_NODE),
+        ("PAIR_FREQUENCY", 1, {"frequency_hz": 0}, ERR_BAD_FIELD),
+        ("PAIR_FREQUENCY", 1, {"frequency_hz": 1 << 17}, ERR_BAD_FIELD),
+        ("PAIR_FREQUENCY", 1, {"command": 256}, ERR_BAD_FIELD),
         ("ACK", 31, {}, ERR_BAD_NODE),
         ("STATUS", 31, {}, ERR_BAD_NODE),
         ("ESTOP", 32, {}, ERR_BAD_NODE),

@@ -125,4 +125,4 @@ def test_importable_without_piezod() -> None:
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "(1, 1)"
+    assert result.stdout.strip() == str(fp.PROTOCOL_VERSION)

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 import firmware_protocol as fp
 from firmware_protocol import (
     BY_NAME,
+    BY_TYPE,
     MESSAGE_CLASSES,
     TYPE_MASK,
     DecodeError,
@@ -32,6 +33,7 @@ from firmware_protocol import (
     encode_can,
     encode_serial,
 )
+from firmware_protocol.artefacts import dbc_signal_name
 from firmware_protocol.messages import Faults
 from firmware_protocol.serial_framing import DELIMITER, RESYNC
 
@@ -53,8 +55,8 @@ def build(v: dict[str, Any]) -> Message:
 def test_vectors_cover_every_message_type_with_edges() -> None:
     names = [v["message"] for v in VECTORS]
     for cls in MESSAGE_CLASSES:
-        assert names.count(cls.TYPE.name) >= 5, cls.TYPE.name
-        cases = {v["case"] for v in VECTORS if v["message"] == cls.TYPE.name}
+        assert names.count(cls.NAME) >= 5, cls.NAME
+        cases = {v["case"] for v in VECTORS if v["message"] == cls.NAME}
         assert {"minimum", "maximum"} <= cases
     assert {v["node_id"] for v in VECTORS} >= {0, 7, 30, 31}
 
@@ -79,12 +81,14 @@ def dbc() -> cantools.database.can.Database:
 
 
 def test_dbc_describes_every_message_with_units(dbc: cantools.database.can.Database) -> None:
-    assert len(dbc.messages) == len(MESSAGE_CLASSES)
+    assert len(dbc.messages) == len(BY_TYPE)  # a variant is a multiplexed part of its type's message
     for cls in MESSAGE_CLASSES:
         message = dbc.get_message_by_name(cls.TYPE.name)
         assert message.length == cls.size()
-        assert [s.name for s in message.signals] == [f.name for f in cls.LAYOUT]
-        for spec, signal in zip(cls.LAYOUT, message.signals, strict=True):
+        signals = [message.get_signal_by_name(dbc_signal_name(cls, f.name)) for f in cls.LAYOUT]
+        if cls is BY_TYPE[cls.TYPE] and not message.is_multiplexed():
+            assert [s.name for s in message.signals] == [f.name for f in cls.LAYOUT]
+        for spec, signal in zip(cls.LAYOUT, signals, strict=True):
             assert signal.start == spec.start and signal.length == spec.bits
             assert signal.byte_order == "little_endian" and signal.is_signed == spec.signed
             assert math.isclose(signal.scale, 1 / spec.divisor)
@@ -92,21 +96,41 @@ def test_dbc_describes_every_message_with_units(dbc: cantools.database.can.Datab
     assert dbc.get_message_by_name("SEGMENT").get_signal_by_name("amplitude_v").unit == "V"
 
 
+def test_dbc_multiplexes_segment_by_its_sector_field(dbc: cantools.database.can.Database) -> None:
+    """SEGMENT's signals for sector 1-15, PAIR_SEGMENT's (renamed, unique in the message) for sector 0."""
+    segment = dbc.get_message_by_name("SEGMENT")
+    assert segment.is_multiplexed()
+    by_name = {s.name: s for s in segment.signals}
+    assert by_name["sector"].is_multiplexer and by_name["seq"].multiplexer_ids is None
+    assert (by_name["sector"].minimum, by_name["sector"].maximum) == (0, 15)
+    for name in ("amplitude_v", "frequency_hz", "duration_us"):
+        assert sorted(by_name[name].multiplexer_ids or []) == list(range(1, 16)), name
+    pair = {dbc_signal_name(fp.PairSegment, f.name) for f in fp.PairSegment.LAYOUT} - {"seq", "sector"}
+    assert pair == {"pair_sector", "pair_amplitude_v", "next_amplitude_v", "pair_duration_us"}
+    for name in pair:
+        assert by_name[name].multiplexer_ids == [0], name
+    assert len(by_name) == len(segment.signals)  # signal names are unique
+    assert not dbc.get_message_by_name("PAIR_FREQUENCY").is_multiplexed()  # a message of its own
+
+
 @pytest.mark.parametrize("vector", VECTORS, ids=vector_id)
 def test_cantools_decodes_and_encodes_every_vector_like_our_codec(
     dbc: cantools.database.can.Database, vector: dict[str, Any]
 ) -> None:
+    cls = BY_NAME[vector["message"]]
     message = dbc.get_message_by_frame_id(vector["can_id"])
-    assert message.name == vector["message"]
+    assert message.name == cls.TYPE.name
     decoded = message.decode(bytes.fromhex(vector["can_data"]))
-    for name, expected in vector["fields"].items():
+    signals = {dbc_signal_name(cls, name): value for name, value in vector["fields"].items()}
+    assert set(decoded) == set(signals), "the multiplexer picks exactly the variant's signals"
+    for name, expected in signals.items():
         got = decoded[name]
         got = str(got) if hasattr(got, "name") else got  # named choices
         if isinstance(expected, float) or isinstance(got, float):
             assert got == pytest.approx(expected, abs=1e-9), name
         else:
             assert got == expected, name
-    assert message.encode(vector["fields"]).hex() == vector["can_data"]
+    assert message.encode(signals).hex() == vector["can_data"]
 
 
 # --- construction ------------------------------------------------------------------------------------
@@ -156,8 +180,9 @@ def test_enum_and_flag_fields() -> None:
 
 
 def test_since_records_the_version_that_added_each_message() -> None:
-    assert fp.PROTOCOL_VERSION == (1, 1)
-    assert {cls.TYPE.name for cls in MESSAGE_CLASSES if cls.SINCE == (1, 1)} == {"TRUNCATE"}
+    assert fp.PROTOCOL_VERSION == (1, 2)
+    assert {cls.NAME for cls in MESSAGE_CLASSES if cls.SINCE == (1, 1)} == {"TRUNCATE"}
+    assert {cls.NAME for cls in MESSAGE_CLASSES if cls.SINCE == (1, 2)} == {"PAIR_SEGMENT", "PAIR_FREQUENCY"}
     assert all((1, 0) <= cls.SINCE <= fp.PROTOCOL_VERSION for cls in MESSAGE_CLASSES)
     truncate = fp.Truncate(command=7, from_seq=8191)
     assert truncate.size() == 3 and fp.Truncate in fp.messages.STATE_COMMANDS
@@ -183,7 +208,7 @@ def test_node_ids() -> None:
 
 
 def test_estop_has_the_highest_priority_on_the_bus() -> None:
-    ids = {cls.TYPE.name: encode_can(build_any(cls), 30)[0] for cls in MESSAGE_CLASSES}
+    ids = {cls.NAME: encode_can(build_any(cls), 30)[0] for cls in MESSAGE_CLASSES}
     assert min(ids.values()) == ids["ESTOP"]
     # even an ESTOP to the last board beats every other message to the first
     assert encode_can(fp.Estop(0), 31)[0] < min(encode_can(build_any(c), 0)[0] for c in MESSAGE_CLASSES[1:])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from firmware_protocol import (
+    PROTOCOL_VERSION,
     Ack,
     BoardConfig,
     BoardState,
@@ -270,7 +271,7 @@ def test_version_mismatch_is_refused_politely() -> None:
     t.host.connect(t.now)
     assert t.run_until(lambda: any(isinstance(e, VersionMismatch) for e in t.host_events), 1.0)
     mismatch = next(e for e in t.host_events if isinstance(e, VersionMismatch))
-    assert mismatch.board == (2, 0) and mismatch.host == (1, 1)
+    assert mismatch.board == (2, 0) and mismatch.host == PROTOCOL_VERSION
     assert t.host.state is HostState.INCOMPATIBLE and t.host.window() == 0
     # and a board refuses a host of another major version
     t2 = Transfer.create()

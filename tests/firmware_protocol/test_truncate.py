@@ -172,7 +172,7 @@ def test_the_host_truncates_only_boards_that_speak_1_1() -> None:
         old.host.truncate(0, old.now)
     new = Transfer.create()
     new.connect()
-    assert new.host.supports_truncate and PROTOCOL_VERSION == (1, 1)
+    assert new.host.supports_truncate and PROTOCOL_VERSION >= Truncate.SINCE == (1, 1)
     with pytest.raises(LocalProtocolError, match="truncate"):
         new.host.command(Truncate, new.now)
     with pytest.raises(LocalProtocolError, match="never sent"):

@@ -108,7 +108,7 @@ def test_a_job_runs_across_processes_to_the_goal(tmp_path: Path) -> None:
         assert all(r["completed"] == "1" for r in rows)
         end = (float(rows[-1]["end_x_um"]), float(rows[-1]["end_y_um"]))
         assert math.dist(end, (math.pi, 0.0)) <= EPSILON + 1e-3
-        assert "board at node 3, protocol 1.1" in err  # the daemon's log names the board it found
+        assert "board at node 3, protocol 1.2" in err  # the daemon's log names the board it found
 
 
 @pytest.mark.timeout(180)

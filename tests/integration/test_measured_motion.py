@@ -613,7 +613,9 @@ def test_a_calibration_across_processes_finds_the_robots_true_sectors_and_the_ne
     with emulated(tmp_path / "executed.csv", (0.0, 0.0), 20.0, *errors) as board:
         config = write_config(tmp_path / "piezod.toml", board.pty, board.tracker_port, 20.0)
         with serving(config, tmp_path / "state") as server:
-            answer = server.http.post("/v1/robots/stage/calibrate", json={"repeats": 2, "move_um": 5.0})
+            answer = server.http.post(
+                "/v1/robots/stage/calibrate", json={"repeats": 2, "move_um": 5.0, "pair_ratios": []}
+            )
             assert answer.status_code == 201, answer.text
             done = finished(server, answer.json()["id"], timeout_s=60)
             assert done["state"] == "completed" and "in force now" in done["reason"], done["reason"]

@@ -59,8 +59,12 @@ async def test_a_calibration_finds_the_true_directions_and_speeds_and_puts_them_
     async with daemon(tmp_path) as d:
         job = await finished(d, (await d.manager.submit(calibrate())).id)
         assert job.state is JobState.COMPLETED and "in force now" in job.reason, job.reason
-        assert job.brief.curve_kind == "calibration" and job.progress.segments_done == 24  # 12 moves, 12 rests
+        # 12 moves of single sectors, then each of the 3 pairs at 5 ratios: 27 moves and 27 rests
+        assert job.brief.curve_kind == "calibration" and job.progress.segments_done == 54
+        assert "pair 1+2 κ " in job.reason and "pair 3+1 κ " in job.reason, job.reason
         calibration, stored = d.manager.calibration_in_force("a")
+        assert calibration.pair_gain == pytest.approx((1.0, 1.0, 1.0), rel=0.03)  # this robot's pairs superpose
+        assert calibration.pair_bias_deg == pytest.approx((0.0, 0.0, 0.0), abs=0.7)
         assert stored is not None and stored.job_id == job.id
         truth = [120.0 * j + OFFSETS_DEG[j] for j in range(3)]
         for found, true in zip(calibration.directions_deg, truth, strict=True):
@@ -115,7 +119,7 @@ async def test_the_api_calibrates_lists_and_resets(tmp_path: Path) -> None:
     async with daemon(tmp_path) as d:
         transport = httpx.ASGITransport(app=create_app(d))
         async with httpx.AsyncClient(transport=transport, base_url="http://piezod", timeout=30) as api:
-            answer = await api.post("/v1/robots/a/calibrate", json={"repeats": 2})
+            answer = await api.post("/v1/robots/a/calibrate", json={"repeats": 2, "pair_ratios": []})
             assert answer.status_code == 201 and answer.headers["location"] == f"/v1/jobs/{answer.json()['id']}"
             assert answer.json()["curve"]["kind"] == "calibration" and answer.json()["request"]["calibration"]
             job = await finished(d, answer.json()["id"])

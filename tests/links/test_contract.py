@@ -20,7 +20,8 @@ KIND_PARAMS = [pytest.param(kind, marks=pytest.mark.vcan) if kind == "socketcan"
 
 
 def sample(cls: type) -> object:
-    return cls(**{f.name: f.from_raw(max(f.raw_minimum, 1)) for f in cls.LAYOUT})
+    """A message of ``cls`` with every field at 1, or at its one value (PAIR_SEGMENT's variant marker, 0)."""
+    return cls(**{f.name: f.from_raw(min(max(f.raw_minimum, 1), f.raw_maximum)) for f in cls.LAYOUT})
 
 
 async def collect(link: Link, count: int, timeout: float = 5.0) -> list:

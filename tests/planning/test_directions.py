@@ -162,7 +162,8 @@ def test_settings_stored_before_directions_still_load() -> None:
     assert loaded.directions_deg is None
     assert loaded.sector_angles_deg() == (45.0, 165.0, 285.0)
     default = plan_switching_legs(FunctionCurve("sin(x)", -math.pi, math.pi), epsilon=0.1, alpha_deg=45.0)
-    assert json.loads(json.dumps(dataclasses.asdict(default.settings))) == {**old, "directions_deg": None}
+    stored = {**old, "directions_deg": None, "drives": "single"}
+    assert json.loads(json.dumps(dataclasses.asdict(default.settings))) == stored
 
 
 def test_settings_refuse_directions_that_do_not_fit() -> None:

@@ -66,12 +66,14 @@ def router(context: Context) -> APIRouter:
             "drawing", client_of(http), request_geometry, job.request_json, window, max_points, accepted=True
         )  # the request is parsed in the worker: a polyline's may be megabytes
         plan = await asyncio.to_thread(manager.plan_of, job_id)
-        legs, angles = None, None
+        legs, angles, labels = None, None, None
         if plan is not None:
-            legs = await asyncio.to_thread(legs_geometry, plan.starts, plan.ends, plan.sectors, window, max_points)
+            codes = plan.drive_codes if plan.amplitudes_v is not None else plan.sectors
+            legs = await asyncio.to_thread(legs_geometry, plan.starts, plan.ends, codes, window, max_points)
             angles = list(plan.settings.sector_angles_deg())
+            labels = plan.drive_labels() if plan.amplitudes_v is not None else None
         head = {
-            "window_um": window.as_list() if window else None, "sector_angles_deg": angles,
+            "window_um": window.as_list() if window else None, "sector_angles_deg": angles, "drive_labels": labels,
             "legs_total": legs.total if legs is not None else None,
             "decimated": legs.decimated if legs is not None else False,
         }  # fmt: skip
@@ -90,8 +92,8 @@ def router(context: Context) -> APIRouter:
         curve = await manager.compute(
             "drawing", client_of(http), request_geometry, request, window, max_points, accepted=False
         )
-        head = {"window_um": window.as_list() if window else None, "sector_angles_deg": None, "legs_total": None,
-                "decimated": False}  # fmt: skip
+        head = {"window_um": window.as_list() if window else None, "sector_angles_deg": None, "drive_labels": None,
+                "legs_total": None, "decimated": False}  # fmt: skip
         return StreamingResponse(geometry_document(pacer, head, curve, None), media_type=JSON)
 
     return routes
