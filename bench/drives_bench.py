@@ -121,18 +121,20 @@ def cost_per_leg() -> dict[str, float]:
     samples = sample_curve(curve, 0.1 / SAMPLES_PER_EPSILON)
     calibration = Calibration(sectors=3, alpha_deg=45.0, threshold_v=5.0, pair_gain=(PAIR_GAIN,) * 3,
                               pair_bias_deg=(PAIR_BIAS_DEG,) * 3)  # fmt: skip
-    out = {}
-    for mode in DriveMode:
-        best, legs = math.inf, 0
-        for _ in range(5):
+    best = {mode: math.inf for mode in DriveMode}
+    legs = dict.fromkeys(DriveMode, 0)
+    for _ in range(7):  # the drives in turn, each round: the machine's noise falls on all of them alike
+        for mode in DriveMode:
             began = time.perf_counter()
             made = plan_switching_legs(
                 curve, epsilon=0.1, alpha_deg=45.0, sectors=3, samples=samples,
                 drives=None if mode is DriveMode.SINGLE else calibration.drive_set(mode),
             )  # fmt: skip
-            best, legs = min(best, time.perf_counter() - began), made.switching_points
-        out[str(mode)] = best * 1e3 / legs
-        out[f"{mode} legs"] = legs
+            best[mode], legs[mode] = min(best[mode], time.perf_counter() - began), made.switching_points
+    out: dict[str, float] = {}
+    for mode in DriveMode:
+        out[str(mode)] = best[mode] * 1e3 / legs[mode]
+        out[f"{mode} legs"] = legs[mode]
     return out
 
 
@@ -141,10 +143,12 @@ def main() -> None:
     parser.add_argument("--markdown", action="store_true", help="print the README's table")
     parser.add_argument("--dead-time-us", type=int, default=500, help="the board's time between segments")
     args = parser.parse_args()
+    cost = cost_per_leg()  # first: the emulated runs below leave the interpreter slower for a while
     rows = [measure(case, mode, args.dead_time_us) for case in cases() for mode in DriveMode]
     single = {r.case: r for r in rows if r.drives == "single"}
     if args.markdown:
-        print("| curve | drives | legs (pair legs) | fewer than single | path | time on the robot | planning | "
+        print("| curve | drives | legs (pair legs) | fewer than single | path | time on the robot | "
+              "planning (the curve's sampling too) | "
               "true max deviation: exact robot, lab-typical robot | ε |")  # fmt: skip
         print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
@@ -153,7 +157,7 @@ def main() -> None:
         if args.markdown:
             print(
                 f"| {r.case} | {r.drives} | {r.legs} ({r.pair_legs}) | {fewer:.0%} | {r.length_um:.4g} µm | "
-                f"{r.time_s * 1e3:.4g} ms | {r.planning_ms:.1f} ms | {r.exact_um:.4g}, {r.noisy_um:.4g} µm | "
+                f"{r.time_s * 1e3:,.1f} ms | {r.planning_ms:.1f} ms | {r.exact_um:.4g}, {r.noisy_um:.4g} µm | "
                 f"{r.epsilon_um:g} µm |"
             )
         else:
@@ -168,7 +172,6 @@ def main() -> None:
         worst = min(1 - r.legs / single[r.case].legs for r in table1 if r.drives == mode)
         print(f"{mode}: at least {worst:.0%} fewer legs than single on every Table 1 curve (goal {goal:.0%})")
     print(f"every plan inside the tube by the independent check: {all(r.inside for r in rows)}")
-    cost = cost_per_leg()
     for mode in ("pairs", "steered"):
         print(
             f"planning cost per leg, y = sin x over 20 periods: {mode} {cost[mode]:.3f} ms ({cost[f'{mode} legs']:.0f} "

@@ -62,15 +62,15 @@ class MotionConfig:
                 field="direction_offset_deg",
             )
         object.__setattr__(self, "direction_offset_deg", offsets)
-        for name, low in (("pair_interaction", 0.0), ("pair_bias_deg", -90.0)):
+        for name, low, high in (("pair_interaction", 0.0, 10.0), ("pair_bias_deg", -90.0, 90.0)):
             raw = getattr(self, name)
             values = (float(raw),) if isinstance(raw, int | float) else tuple(float(v) for v in raw)
             if len(values) == 1:
                 values *= self.sectors
-            if len(values) != self.sectors or not all(math.isfinite(v) and low < v < 90.0 for v in values):
+            if len(values) != self.sectors or not all(math.isfinite(v) and low < v < high for v in values):
                 raise InputError(
                     f"{name} needs one value or one per pair of sectors ({self.sectors}), "
-                    f"each above {low:g} and below 90, not {raw!r}",
+                    f"each above {low:g} and below {high:g}, not {raw!r}",
                     field=name,
                 )
             object.__setattr__(self, name, values)

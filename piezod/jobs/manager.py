@@ -71,6 +71,7 @@ from piezod.tracking.calibration import (
     calibration_segments,
     fit_calibration,
     nominal_pair_directions_deg,
+    usable_pair_ratios,
 )
 from piezod.tracking.quality import NOISE_SIGMAS, Quality
 from piezod.tracking.tracker import Measurement, Tracker
@@ -333,11 +334,12 @@ class JobManager:
 
     @staticmethod
     def _moves(spec: CalibrationSpec, calibration: Calibration, *, pairs: bool) -> list[CalibrationMove]:
-        """The pattern: single sectors, then (a board that takes pair segments) each pair at the spec's ratios."""
+        """The pattern: single sectors, then (a board that takes pair segments) each pair at the spec's ratios,
+        those whose weaker amplitude moves its sector at the calibration's amplitude (``usable_pair_ratios``)."""
         return calibration_moves(
             calibration.directions_deg, move_um=spec.move_um, repeats=spec.repeats, rest_s=spec.rest_s,
             pair_directions_deg=lambda ratio: nominal_pair_directions_deg(calibration, ratio),
-            pair_ratios=spec.pair_ratios if pairs and calibration.sectors > 2 else (),
+            pair_ratios=usable_pair_ratios(spec.pair_ratios, calibration) if pairs and calibration.sectors > 2 else (),
         )  # fmt: skip
 
     def calibration_in_force(self, robot: str) -> tuple[Calibration, StoredCalibration | None]:
@@ -448,6 +450,9 @@ class JobManager:
         """
         calibration = self.calibration_for(request)
         self.check_board_limits(request, calibration)
+        if request.drives != "single" and request.curve is not None:  # what the job would be refused for
+            slot = self._slot(request.robot)
+            choose_tracking(request, calibration, slot.tracker.settings if slot.tracker else None, slot.closed_loop)
         single_only = self._single_only(request)
         plan, summary = await self.compute(
             "planning", client, plan_job, request, calibration, self.max_plan_legs, check=True, single_only=single_only
@@ -1038,6 +1043,10 @@ class JobManager:
             specs = calibration_segments(self._moves(spec, calibration, pairs=pairs), calibration)
             if spec.pair_ratios and not pairs:
                 log.warning("robot %s: %s: calibrating single sectors only", robot.name, robot.pairs_unsupported)
+            skipped = sorted(set(spec.pair_ratios) - set(usable_pair_ratios(spec.pair_ratios, calibration)))
+            if pairs and skipped:
+                log.warning("robot %s: pair ratios %s not measured: at %g V the weaker sector would not move",
+                            robot.name, skipped, calibration.amplitude_v)  # fmt: skip
         except PiezodError as err:
             self._transition(job.id, JobState.FAILED, f"calibration not started: {err}")
             return

@@ -82,11 +82,18 @@ def quantised_v(amplitude_v: float) -> float:
     return round(round(amplitude_v / AMPLITUDE_STEP_V) * AMPLITUDE_STEP_V, 1)
 
 
+def weakest_amplitude_v(threshold_v: float) -> float:
+    """The least amplitude a pair drive gives its weaker sector: a whole step above the threshold, where a
+    real robot's motion is not yet reliable."""
+    return round((math.floor(threshold_v / AMPLITUDE_STEP_V + 1e-9) + 1) * AMPLITUDE_STEP_V, 1)
+
+
 @dataclass(frozen=True)
 class DriveSet:
-    """The drives a plan may use, for one robot's law at one excitation.
+    """The drives a plan may use, for one robot's law at one excitation: ``fixed`` directions (the sectors, and for
+    pairs and steered drives each pair at equal amplitudes), and for steered drives each pair's ``arcs``.
 
-    Pair drives need both amplitudes at or above the law's threshold, so a low ``amplitude_v``
+    Pair drives need both amplitudes a step above the law's threshold, so a low ``amplitude_v``
     narrows the usable ratios; a pair whose two sectors are 180° or more apart (a robot of two
     sectors, a calibration that found a gap) has no directions between them and is left out.
     """
@@ -105,17 +112,15 @@ class DriveSet:
             raise ParameterError(
                 f"the pair ratio range must hold 1 and be > 0, not {self.ratio_range!r}", field="pair_ratio_range"
             )
-        # the weaker amplitude must move its sector: at or above the threshold, in whole steps
-        weakest_v = math.ceil(max(self.law.threshold_v, AMPLITUDE_STEP_V) / AMPLITUDE_STEP_V - 1e-9) * AMPLITUDE_STEP_V
-        reach = weakest_v / self.amplitude_v
+        reach = weakest_amplitude_v(self.law.threshold_v) / self.amplitude_v
         object.__setattr__(self, "ratio_range", (max(low, reach), min(high, 1.0 / reach)))
         singles = tuple(self.drive(j, self.amplitude_v, 0.0) for j in range(1, self.law.sectors + 1))
         pairs = [j for j in range(1, self.law.sectors + 1) if self._pair_gap_deg(j) < 180.0 - 1e-9]
         fixed = singles
         arcs: tuple[SteeringArc, ...] = ()
-        if self.mode is DriveMode.PAIRS:
+        if self.mode is not DriveMode.SINGLE:
             fixed = singles + tuple(self.drive(j, self.amplitude_v, self.amplitude_v) for j in pairs)
-        elif self.mode is DriveMode.STEERED:
+        if self.mode is DriveMode.STEERED:
             arcs = tuple(arc for arc in (self._arc(j) for j in pairs) if arc is not None)
         object.__setattr__(self, "fixed", fixed)
         object.__setattr__(self, "arcs", arcs)

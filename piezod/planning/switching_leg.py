@@ -327,7 +327,13 @@ class _Planner:
         self.t_min = ZERO_ROOT_FRACTION * eps
         self.min_leg = MIN_LEG_FRACTION * eps
         self._projectors: dict[tuple[int, ...], FloatArray] = {}
-        self._interval_owner: list[Drive | SteeringArc] = []  # what each reachable interval belongs to
+        # the reachable directions once, absolute: each fixed drive's (an interval of no width), each arc's
+        self._reachable_start = np.radians(
+            [d.direction_deg for d in self.fixed_drives] + [a.start_deg for a in self.arcs]
+        ).astype(np.float64)
+        self._reachable_width = np.radians([0.0] * len(self.fixed_drives) + [a.width_deg for a in self.arcs])
+        self._reachable_owner = np.arange(len(self.fixed_drives) + len(self.arcs))
+        self._interval_owner = self._reachable_owner  # of the intervals last made: which drive each belongs to
 
     # --- geometry helpers ----------------------------------------------------------------------
 
@@ -518,9 +524,9 @@ class _Planner:
         """
         seen = self._visible_drive(state, recent_length)
         if seen is not None:
-            drive, seen_um = seen
-            if drive in self.fixed_drives:
-                ray = self.fixed_drives.index(drive)
+            drive, fixed_ray, seen_um = seen
+            if fixed_ray is not None:
+                ray = fixed_ray
             else:
                 ray = self.steered_ray
                 self.unit_list[ray] = (
@@ -544,8 +550,9 @@ class _Planner:
                     return ray, SelectionRule.VISIBLE, landed
         return self._next_leg(state, recent_length)
 
-    def _visible_drive(self, state: _State, recent_length: float) -> tuple[Drive, float] | None:
-        """The drive whose direction keeps the robot in sight of the tube the farthest ahead, and how far.
+    def _visible_drive(self, state: _State, recent_length: float) -> tuple[Drive, int | None, float] | None:
+        """The drive whose direction keeps the robot in sight of the tube the farthest ahead, its ray (a fixed
+        drive's; None: steered), and how far it sees.
 
         Seen from the robot, the directions that stay inside the tube past the k-th cross-section
         (the normal at the k-th curve sample ahead) form a cone, no wider than the angles to the
@@ -571,10 +578,12 @@ class _Planner:
             angles = np.arctan2(tx * dy - ty * dx, tx * dx + ty * dy)  # from the tangent at the foot
             # unwrapped along each boundary: samples are ε/4 apart, so a jump of 2π is a wrap
             steps = np.diff(angles, axis=1)
-            angles[:, 1:] = angles[:, :1] + np.cumsum(steps - (2 * np.pi) * np.round(steps / (2 * np.pi)), axis=1)
-            near = dx * dx + dy * dy < (1e-9 * eps) ** 2  # the robot's own sample bounds nothing
-            if near.any():
-                angles[0, near[0]], angles[1, near[1]] = np.inf, -np.inf
+            if np.abs(steps).max(initial=0.0) > np.pi:
+                angles[:, 1:] = angles[:, :1] + np.cumsum(steps - 2 * np.pi * np.round(steps / (2 * np.pi)), axis=1)
+            # the robot's own sample (on its boundary, at most the first one ahead) bounds nothing
+            for row, bound in ((0, np.inf), (1, -np.inf)):
+                if dx[row, 0] ** 2 + dy[row, 0] ** 2 < (1e-9 * eps) ** 2:
+                    angles[row, 0] = bound
             upper = np.minimum.accumulate(angles[0])  # non-increasing
             lower = np.maximum.accumulate(angles[1])  # non-decreasing
             # the cones are nested, so each interval meets a prefix of them: until the cone
@@ -596,29 +605,25 @@ class _Planner:
         candidates = np.flatnonzero(seen == best)
         chosen = int(candidates[np.argmax((high - low)[candidates])])
         direction_deg = math.degrees(reference + 0.5 * (low[chosen] + high[chosen]))
-        owner = self._interval_owner[chosen]
-        drive = self.drives.steer(owner, direction_deg) if isinstance(owner, SteeringArc) else owner
-        return drive, float(self.arc[i0 + best] - self.arc[i0]) + 2.0 * eps
+        owner = int(self._interval_owner[chosen])
+        seen_um = float(self.arc[i0 + best] - self.arc[i0]) + 2.0 * eps
+        if owner < len(self.fixed_drives):
+            return self.fixed_drives[owner], owner, seen_um
+        return self.drives.steer(self.arcs[owner - len(self.fixed_drives)], direction_deg), None, seen_um
 
     def _reachable_intervals(self, reference: float) -> FloatArray:
-        """(k, 2): the reachable directions as angle intervals (radians) from ``reference``, in (-π, π]."""
-        rows: list[tuple[float, float]] = []
-        owners: list[Drive | SteeringArc] = []
-        for drive in self.fixed_drives:
-            angle = _wrapped(math.radians(drive.direction_deg) - reference)
-            rows.append((angle, angle))
-            owners.append(drive)
-        for arc in self.arcs:
-            start = _wrapped(math.radians(arc.start_deg) - reference)
-            end = start + math.radians(arc.width_deg)
-            if end > math.pi:  # split where it crosses the backward direction
-                rows += [(start, math.pi), (-math.pi, end - 2 * math.pi)]
-                owners += [arc, arc]
-            else:
-                rows.append((start, end))
-                owners.append(arc)
+        """(k, 2): the reachable directions as angle intervals (radians) from ``reference``, in [-π, π]; and in
+        ``_interval_owner`` each one's drive (its index among the fixed drives, then the arcs after them)."""
+        start = np.remainder(self._reachable_start - reference + np.pi, 2 * np.pi) - np.pi
+        end = start + self._reachable_width
+        crossing = end > np.pi  # an arc through the backward direction: split there
+        rows = np.column_stack((start, np.minimum(end, np.pi)))
+        owners = self._reachable_owner
+        if crossing.any():
+            rows = np.vstack((rows, np.column_stack((np.full(crossing.sum(), -np.pi), end[crossing] - 2 * np.pi))))
+            owners = np.concatenate((owners, owners[crossing]))
         self._interval_owner = owners
-        return np.array(rows, dtype=np.float64)
+        return rows
 
     def _enters(self, landed: _State, ux: float, uy: float) -> bool:
         """Whether a ray along (ux, uy) crosses into the tube where it lands, not out of it."""
@@ -964,12 +969,6 @@ class _Planner:
         )
         distance2, q_best = min((squared(q), q) for q in (lo, hi, float(result.x)))
         return q_best, math.sqrt(distance2)
-
-
-def _wrapped(angle: float) -> float:
-    """``angle`` in (-π, π]."""
-    wrapped = math.remainder(angle, 2 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
 
 
 def _swallowtails(boundary: FloatArray, forward: NDArray[np.float64]) -> NDArray[np.bool_]:

@@ -31,7 +31,7 @@ from scipy.optimize import minimize_scalar, nnls
 
 from piezod.errors import InputError, ParameterError
 from piezod.physics import MotionLaw
-from piezod.planning.drives import quantised_v
+from piezod.planning.drives import quantised_v, weakest_amplitude_v
 from piezod.segments import Calibration, SegmentSpec, split_duration_us
 from piezod.validation import finite_number
 
@@ -167,6 +167,13 @@ def calibration_moves(
             for sector, length in enumerate(pair_lengths, start=1)
         ]
     return moves
+
+
+def usable_pair_ratios(ratios: Sequence[float], calibration: Calibration) -> list[float]:
+    """Those of ``ratios`` whose weaker amplitude, at the calibration's amplitude, moves its sector: a pair move
+    with one sector below its threshold is a single sector's, and would fit a pair model that is not there."""
+    weakest = weakest_amplitude_v(calibration.threshold_v)
+    return [r for r in ratios if min(CalibrationMove(1, 1.0, 0.0, r).amplitudes_v(calibration.amplitude_v)) >= weakest]
 
 
 def nominal_pair_directions_deg(calibration: Calibration, ratio: float) -> list[float]:

@@ -120,6 +120,8 @@ async def test_pair_drives_are_not_tracked_in_closed_loop(tmp_path: Path) -> Non
         with pytest.raises(ParameterError, match="closed-loop tracking drives single sectors only") as refused:
             await d.manager.submit(request(drives="steered", tracking="closed"))
         assert refused.value.field == "tracking"
+        with pytest.raises(ParameterError, match="closed-loop tracking drives single sectors only"):
+            await d.manager.dry_run(request(drives="pairs", tracking="closed"))  # as the job would be
 
 
 async def test_a_calibration_measures_the_pairs_and_steered_plans_use_them(tmp_path: Path) -> None:

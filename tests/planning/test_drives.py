@@ -86,10 +86,14 @@ def test_steering_reaches_between_neighbours_within_the_ratio_range() -> None:
 
 
 def test_a_low_amplitude_keeps_both_sectors_above_the_threshold() -> None:
-    steered = DriveSet(DriveMode.STEERED, LAW, 10.0, 25_000.0)  # threshold 5 V: ratios from 0.5 to 2 only
-    assert steered.ratio_range == pytest.approx((0.5, 2.0))
-    drive = steered.steer(steered.arcs[0], 5.0)
-    assert min(drive.amplitude_v, drive.next_amplitude_v) >= 5.0
+    steered = DriveSet(DriveMode.STEERED, LAW, 10.0, 25_000.0)  # threshold 5 V: the weaker at 5.1 V at least
+    assert steered.ratio_range == pytest.approx((0.51, 1 / 0.51))
+    for wanted in (1.0, 5.0, 30.0, 59.0, 100.0):
+        drive = steered.steer(steered.arcs[0], wanted)
+        assert min(drive.amplitude_v, drive.next_amplitude_v) >= 5.1
+    # a step above the threshold leaves no ratio but 1: no arcs, the equal pairs only
+    narrow = DriveSet(DriveMode.STEERED, LAW, 5.1, 25_000.0)
+    assert narrow.arcs == () and [d.next_amplitude_v for d in narrow.fixed[3:]] == [5.1, 5.1, 5.1]
 
 
 def test_opposite_sectors_have_no_pair() -> None:

@@ -24,6 +24,7 @@ from piezod.tracking.calibration import (
     calibration_segments,
     fit_calibration,
     nominal_pair_directions_deg,
+    usable_pair_ratios,
 )
 
 NOISE_UM = 0.02
@@ -161,3 +162,10 @@ def test_a_model_that_does_not_hold_shows_in_the_residuals() -> None:
     samples = simulate(segments, RatioDependent(TRUTH), rng, 1_765_800_000.0)
     fit = fit_calibration(segments, samples, first_start_t=1_765_800_000.0, law=NOMINAL.law, noise_um=NOISE_UM)
     assert all(p.direction_residual_max_deg > 8.0 for p in fit.pairs)
+
+
+def test_ratios_that_leave_a_sector_below_its_threshold_are_not_measured() -> None:
+    """At 40 V with a 5 V threshold, 0.01 would drive the weaker sector at 0.4 V: a single sector's move."""
+    assert usable_pair_ratios([0.01, 0.25, 1.0, 4.0, 100.0], NOMINAL) == [0.25, 1.0, 4.0]
+    low = dataclasses.replace(NOMINAL, amplitude_v=5.5)  # the weaker at 5.1 V at least: 0.93 to 1.08
+    assert usable_pair_ratios(PAIR_RATIOS, low) == [1.0]
