@@ -105,6 +105,12 @@ class DriveSet:
     ratio_range: tuple[float, float] = DEFAULT_RATIO_RANGE
     fixed: tuple[Drive, ...] = field(init=False)
     arcs: tuple[SteeringArc, ...] = field(init=False)
+    _inverses: dict[int, tuple[float, float, float, float, float]] = field(
+        init=False, default_factory=dict, repr=False, compare=False
+    )
+    _forwards: dict[int, tuple[float, float, float, float, float, float]] = field(
+        init=False, default_factory=dict, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         low, high = (float(r) for r in self.ratio_range)
@@ -132,27 +138,53 @@ class DriveSet:
             sector, amplitude_v, next_amplitude_v, normalised_deg(math.degrees(math.atan2(vy, vx))), math.hypot(vx, vy)
         )
 
+    def _inverse(self, sector: int) -> tuple[float, float, float, float, float]:
+        """For steering the pair from ``sector``: its bias (radians) and the inverse of [w_j w_k] (w: the two
+        sectors' velocities per volt), computed once per pair."""
+        cached = self._inverses.get(sector)
+        if cached is None:
+            _, bias_deg = self.law.pair_correction(sector)
+            ux, uy = self._per_volt(sector)
+            vx, vy = self._per_volt(self.law.next_sector(sector))
+            determinant = ux * vy - uy * vx
+            cached = (math.radians(bias_deg), vy / determinant, -vx / determinant, -uy / determinant, ux / determinant)
+            self._inverses[sector] = cached
+        return cached
+
     def steer(self, arc: SteeringArc, direction_deg: float) -> Drive:
         """The pair drive of ``arc`` nearest to ``direction_deg``, its amplitudes in 0.1 V steps within the range.
 
         Inverts the law: the superposition's direction is the wanted one less the pair's bias, and
         the two amplitudes that give it follow from the sectors' velocities per volt (Cramer's rule).
         """
-        j, k = arc.sector, self.law.next_sector(arc.sector)
-        _, bias_deg = self.law.pair_correction(j)
-        wanted = math.radians(direction_deg - bias_deg)
-        ux, uy = self._per_volt(j)
-        vx, vy = self._per_volt(k)
+        j = arc.sector
+        bias, m11, m12, m21, m22 = self._inverse(j)
+        wanted = math.radians(direction_deg) - bias
         dx, dy = math.cos(wanted), math.sin(wanted)
-        determinant = ux * vy - uy * vx
-        a = (dx * vy - dy * vx) / determinant  # volts of sector j per unit of the wanted velocity
-        b = (ux * dy - uy * dx) / determinant  # and of sector k
+        a = m11 * dx + m12 * dy  # volts of sector j per unit of the wanted velocity
+        b = m21 * dx + m22 * dy  # and of sector j + 1
         low, high = self.ratio_range
         ratio = b / a if a > 0 and b > 0 else (low if b <= 0 else high)
         ratio = min(max(ratio, low), high)
         first = self.amplitude_v if ratio <= 1 else quantised_v(self.amplitude_v / ratio)
         second = quantised_v(self.amplitude_v * ratio) if ratio <= 1 else self.amplitude_v
-        return self.drive(j, first, second)
+        # the law's velocity of these amplitudes (both above the threshold: linear in each), from the pair's
+        # cached velocities per volt, its gain and its bias
+        ux, uy, vx, vy, gain, bias = self._forward(j)
+        sx, sy = first * ux + second * vx, first * uy + second * vy
+        c, s = math.cos(bias), math.sin(bias)
+        wx, wy = gain * (c * sx - s * sy), gain * (s * sx + c * sy)
+        return Drive(j, first, second, normalised_deg(math.degrees(math.atan2(wy, wx))), math.hypot(wx, wy))
+
+    def _forward(self, sector: int) -> tuple[float, float, float, float, float, float]:
+        """The pair from ``sector``: its two sectors' velocities per volt, its gain and its bias (radians)."""
+        cached = self._forwards.get(sector)
+        if cached is None:
+            gain, bias_deg = self.law.pair_correction(sector)
+            cached = (*self._per_volt(sector), *self._per_volt(self.law.next_sector(sector)), gain,
+                      math.radians(bias_deg))  # fmt: skip
+            self._forwards[sector] = cached
+        return cached
 
     def _per_volt(self, sector: int) -> tuple[float, float]:
         vx, vy = self.law.velocity_um_s(sector, self.amplitude_v, self.frequency_hz)

@@ -327,13 +327,12 @@ class _Planner:
         self.t_min = ZERO_ROOT_FRACTION * eps
         self.min_leg = MIN_LEG_FRACTION * eps
         self._projectors: dict[tuple[int, ...], FloatArray] = {}
-        # the reachable directions once, absolute: each fixed drive's (an interval of no width), each arc's
-        self._reachable_start = np.radians(
-            [d.direction_deg for d in self.fixed_drives] + [a.start_deg for a in self.arcs]
-        ).astype(np.float64)
-        self._reachable_width = np.radians([0.0] * len(self.fixed_drives) + [a.width_deg for a in self.arcs])
-        self._reachable_owner = np.arange(len(self.fixed_drives) + len(self.arcs))
-        self._interval_owner = self._reachable_owner  # of the intervals last made: which drive each belongs to
+        # the reachable directions once, absolute (start, width in radians): each fixed drive's, of no width,
+        # then each arc's; and of the intervals last made, which of them each belongs to
+        self._reachable = [(math.radians(d.direction_deg), 0.0) for d in self.fixed_drives] + [
+            (math.radians(a.start_deg), math.radians(a.width_deg)) for a in self.arcs
+        ]
+        self._interval_owner: list[int] = []
 
     # --- geometry helpers ----------------------------------------------------------------------
 
@@ -577,7 +576,7 @@ class _Planner:
             dy = self.boundary[1, :, i0 + 1 : i1 + 1] - state.y
             angles = np.arctan2(tx * dy - ty * dx, tx * dx + ty * dy)  # from the tangent at the foot
             # unwrapped along each boundary: samples are ε/4 apart, so a jump of 2π is a wrap
-            steps = np.diff(angles, axis=1)
+            steps = angles[:, 1:] - angles[:, :-1]
             if np.abs(steps).max(initial=0.0) > np.pi:
                 angles[:, 1:] = angles[:, :1] + np.cumsum(steps - 2 * np.pi * np.round(steps / (2 * np.pi)), axis=1)
             # the robot's own sample (on its boundary, at most the first one ahead) bounds nothing
@@ -599,13 +598,14 @@ class _Planner:
             if best < len(upper) or i1 == n - 1:
                 break
             reach *= 2.0
-        k = best - 1
-        low = np.maximum(intervals[:, 0], lower[k])
-        high = np.minimum(intervals[:, 1], upper[k])
-        candidates = np.flatnonzero(seen == best)
-        chosen = int(candidates[np.argmax((high - low)[candidates])])
-        direction_deg = math.degrees(reference + 0.5 * (low[chosen] + high[chosen]))
-        owner = int(self._interval_owner[chosen])
+        # of the intervals that see that far, the one that meets the last cone widest (a handful: plain floats)
+        cone_low, cone_high = float(lower[best - 1]), float(upper[best - 1])
+        width, middle, owner = -math.inf, 0.0, -1
+        for count, (start, end), which in zip(seen.tolist(), intervals.tolist(), self._interval_owner, strict=True):
+            low, high = max(start, cone_low), min(end, cone_high)
+            if count == best and high - low > width:
+                width, middle, owner = high - low, 0.5 * (low + high), which
+        direction_deg = math.degrees(reference + middle)
         seen_um = float(self.arc[i0 + best] - self.arc[i0]) + 2.0 * eps
         if owner < len(self.fixed_drives):
             return self.fixed_drives[owner], owner, seen_um
@@ -614,16 +614,23 @@ class _Planner:
     def _reachable_intervals(self, reference: float) -> FloatArray:
         """(k, 2): the reachable directions as angle intervals (radians) from ``reference``, in [-π, π]; and in
         ``_interval_owner`` each one's drive (its index among the fixed drives, then the arcs after them)."""
-        start = np.remainder(self._reachable_start - reference + np.pi, 2 * np.pi) - np.pi
-        end = start + self._reachable_width
-        crossing = end > np.pi  # an arc through the backward direction: split there
-        rows = np.column_stack((start, np.minimum(end, np.pi)))
-        owners = self._reachable_owner
-        if crossing.any():
-            rows = np.vstack((rows, np.column_stack((np.full(crossing.sum(), -np.pi), end[crossing] - 2 * np.pi))))
-            owners = np.concatenate((owners, owners[crossing]))
+        # a handful of intervals: plain floats cost less than numpy's calls here
+        rows: list[tuple[float, float]] = []
+        owners: list[int] = []
+        split: list[tuple[float, int]] = []
+        for owner, (start_abs, width) in enumerate(self._reachable):
+            start = (start_abs - reference + math.pi) % (2 * math.pi) - math.pi
+            end = start + width
+            if end > math.pi:  # an arc through the backward direction: split there
+                split.append((end - 2 * math.pi, owner))
+                end = math.pi
+            rows.append((start, end))
+            owners.append(owner)
+        for end, owner in split:
+            rows.append((-math.pi, end))
+            owners.append(owner)
         self._interval_owner = owners
-        return rows
+        return np.array(rows, dtype=np.float64)
 
     def _enters(self, landed: _State, ux: float, uy: float) -> bool:
         """Whether a ray along (ux, uy) crosses into the tube where it lands, not out of it."""
@@ -736,8 +743,12 @@ class _Planner:
         key = tuple(rays)
         projector = self._projectors.get(key)
         if projector is None:
-            u = np.array([self.unit_list[ray] for ray in rays], dtype=np.float64).reshape(-1, 2)
-            projector = np.concatenate((np.column_stack((-u[:, 1], u[:, 0])), u))
+            if len(rays) == 1:  # directly: the steered ray's is made anew for each leg
+                ux, uy = self.unit_list[rays[0]]
+                projector = np.array(((-uy, ux), (ux, uy)))
+            else:
+                u = np.array([self.unit_list[ray] for ray in rays], dtype=np.float64).reshape(-1, 2)
+                projector = np.concatenate((np.column_stack((-u[:, 1], u[:, 0])), u))
             if self.steered_ray not in rays:  # the steered ray points elsewhere every leg
                 self._projectors[key] = projector
         return projector

@@ -99,15 +99,21 @@ def test_every_view_loads_with_nothing_leaving_127_0_0_1(browser: Browser, serve
         page.context.close()
 
 
-def test_a_job_submitted_from_the_form_runs_to_completed_with_its_measured_path_drawn(
-    console: Console, server: Server
-) -> None:
+def fill_a_sine(console: Console) -> None:
+    """The Submit view with half a period of Table 1's sine ×100 and ε = 10 µm typed in: three seconds on the robot."""
     page = console.page
     console.open("#/submit")
     page.fill("input[name=expr]", "100*sin(x/100)")
     page.fill("input[name=x_start]", "-314.159")
     page.fill("input[name=x_end]", "314.159")
     page.fill("input[name=epsilon_um]", "10")
+
+
+def test_a_job_submitted_from_the_form_runs_to_completed_with_its_measured_path_drawn(
+    console: Console, server: Server
+) -> None:
+    page = console.page
+    fill_a_sine(console)
     page.fill("input[name=name]", "from the form")
     expect(page.locator("#submit-state")).to_contain_text("Preview:", timeout=10_000)
     page.click("#submit-go")
@@ -521,11 +527,7 @@ def test_a_double_click_on_submit_submits_once(console: Console, server: Server)
 
 def test_steered_drives_from_the_form_are_previewed_run_and_drawn_by_drive(console: Console, server: Server) -> None:
     page = console.page
-    console.open("#/submit")
-    page.fill("input[name=expr]", "100*sin(x/100)")
-    page.fill("input[name=x_start]", "-314.159")
-    page.fill("input[name=x_end]", "314.159")
-    page.fill("input[name=epsilon_um]", "10")
+    fill_a_sine(console)
     page.select_option("select[name=drives]", "steered")
     expect(page.locator("#submit-summary")).to_contain_text("steered:", timeout=10_000)
     expect(page.locator("#submit-plot")).to_contain_text("together")  # the legend names the pairs
