@@ -38,11 +38,10 @@ class DriveMode(enum.StrEnum):
 
 def drive_mode(value: object) -> DriveMode:
     """``value`` as a DriveMode, or a ParameterError (field ``drives``) naming the choices."""
-    try:
-        return DriveMode(str(value)) if isinstance(value, str) else DriveMode(value)  # type: ignore[arg-type]
-    except ValueError:
-        choices = ", ".join(repr(m.value) for m in DriveMode)
-        raise ParameterError(f"drives must be one of {choices}, not {value!r}", field="drives") from None
+    if isinstance(value, str) and value in DriveMode.__members__.values():
+        return DriveMode(value)
+    choices = ", ".join(repr(m.value) for m in DriveMode)
+    raise ParameterError(f"drives must be one of {choices}, not {value!r}", field="drives")
 
 
 @dataclass(frozen=True)
@@ -58,15 +57,6 @@ class Drive:
     @property
     def paired(self) -> bool:
         return self.next_amplitude_v > 0
-
-    def label(self, sectors: int) -> str:
-        """How people name it: ``3``, ``3+1`` (equal amplitudes) or ``3+1 (40.0:12.5 V)``."""
-        if not self.paired:
-            return str(self.sector)
-        name = f"{self.sector}+{self.sector % sectors + 1}"
-        if self.amplitude_v == self.next_amplitude_v:
-            return name
-        return f"{name} ({self.amplitude_v:.1f}:{self.next_amplitude_v:.1f} V)"
 
 
 @dataclass(frozen=True)
@@ -105,10 +95,7 @@ class DriveSet:
     ratio_range: tuple[float, float] = DEFAULT_RATIO_RANGE
     fixed: tuple[Drive, ...] = field(init=False)
     arcs: tuple[SteeringArc, ...] = field(init=False)
-    _inverses: dict[int, tuple[float, float, float, float, float]] = field(
-        init=False, default_factory=dict, repr=False, compare=False
-    )
-    _forwards: dict[int, tuple[float, float, float, float, float, float]] = field(
+    _pairs: dict[int, tuple[float, float, float, float, float, float]] = field(
         init=False, default_factory=dict, repr=False, compare=False
     )
 
@@ -138,19 +125,6 @@ class DriveSet:
             sector, amplitude_v, next_amplitude_v, normalised_deg(math.degrees(math.atan2(vy, vx))), math.hypot(vx, vy)
         )
 
-    def _inverse(self, sector: int) -> tuple[float, float, float, float, float]:
-        """For steering the pair from ``sector``: its bias (radians) and the inverse of [w_j w_k] (w: the two
-        sectors' velocities per volt), computed once per pair."""
-        cached = self._inverses.get(sector)
-        if cached is None:
-            _, bias_deg = self.law.pair_correction(sector)
-            ux, uy = self._per_volt(sector)
-            vx, vy = self._per_volt(self.law.next_sector(sector))
-            determinant = ux * vy - uy * vx
-            cached = (math.radians(bias_deg), vy / determinant, -vx / determinant, -uy / determinant, ux / determinant)
-            self._inverses[sector] = cached
-        return cached
-
     def steer(self, arc: SteeringArc, direction_deg: float) -> Drive:
         """The pair drive of ``arc`` nearest to ``direction_deg``, its amplitudes in 0.1 V steps within the range.
 
@@ -158,32 +132,33 @@ class DriveSet:
         the two amplitudes that give it follow from the sectors' velocities per volt (Cramer's rule).
         """
         j = arc.sector
-        bias, m11, m12, m21, m22 = self._inverse(j)
+        ux, uy, vx, vy, gain, bias = self._pair(j)
+        # Cramer's rule on [u v]·(a, b) = the wanted direction, less the bias
         wanted = math.radians(direction_deg) - bias
         dx, dy = math.cos(wanted), math.sin(wanted)
-        a = m11 * dx + m12 * dy  # volts of sector j per unit of the wanted velocity
-        b = m21 * dx + m22 * dy  # and of sector j + 1
+        determinant = ux * vy - uy * vx
+        a = (dx * vy - dy * vx) / determinant  # volts of sector j per unit of the wanted velocity
+        b = (ux * dy - uy * dx) / determinant  # and of sector j + 1
         low, high = self.ratio_range
         ratio = b / a if a > 0 and b > 0 else (low if b <= 0 else high)
         ratio = min(max(ratio, low), high)
         first = self.amplitude_v if ratio <= 1 else quantised_v(self.amplitude_v / ratio)
         second = quantised_v(self.amplitude_v * ratio) if ratio <= 1 else self.amplitude_v
-        # the law's velocity of these amplitudes (both above the threshold: linear in each), from the pair's
-        # cached velocities per volt, its gain and its bias
-        ux, uy, vx, vy, gain, bias = self._forward(j)
+        # the law's velocity of these amplitudes (both above the threshold: linear in each), from the same
         sx, sy = first * ux + second * vx, first * uy + second * vy
         c, s = math.cos(bias), math.sin(bias)
         wx, wy = gain * (c * sx - s * sy), gain * (s * sx + c * sy)
         return Drive(j, first, second, normalised_deg(math.degrees(math.atan2(wy, wx))), math.hypot(wx, wy))
 
-    def _forward(self, sector: int) -> tuple[float, float, float, float, float, float]:
-        """The pair from ``sector``: its two sectors' velocities per volt, its gain and its bias (radians)."""
-        cached = self._forwards.get(sector)
+    def _pair(self, sector: int) -> tuple[float, float, float, float, float, float]:
+        """The pair from ``sector``, once: its two sectors' velocities per volt, its gain and its bias (radians).
+        A steered leg needs it twice (the law's own calls cost a quarter of choosing the leg)."""
+        cached = self._pairs.get(sector)
         if cached is None:
             gain, bias_deg = self.law.pair_correction(sector)
             cached = (*self._per_volt(sector), *self._per_volt(self.law.next_sector(sector)), gain,
                       math.radians(bias_deg))  # fmt: skip
-            self._forwards[sector] = cached
+            self._pairs[sector] = cached
         return cached
 
     def _per_volt(self, sector: int) -> tuple[float, float]:
