@@ -72,9 +72,7 @@ def choose_tracking(
                 "'open' (the plan driven as planned, and measured where the robot has a tracker) or drives 'single'",
                 field="tracking",
             )
-        return TrackingChoice(
-            "open", f"{request.drives} drives run open loop (the closed loop re-plans single sectors)"
-        )
+        return TrackingChoice("open", f"{request.drives} drives run open loop: the closed loop re-plans single sectors")
     if tracker is None:
         if request.tracking == "closed":
             raise ParameterError(
