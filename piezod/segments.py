@@ -274,11 +274,13 @@ def leg_segments(
     carry: dict[tuple[int, float, float], float] = {}  # µs owed to (positive) or by each drive
     speeds: dict[tuple[int, float, float], float] = {}
     max_us = calibration.max_duration_us
-    single = (calibration.amplitude_v, 0.0)
-    legs = zip(
-        sectors, lengths_um, amplitudes_v if amplitudes_v is not None else itertools.repeat(single), strict=False
-    )
-    for index, (sector, length, (amplitude, next_amplitude)) in enumerate(legs, start=1):
+    legs = zip(sectors, lengths_um, strict=True)
+    drives: Iterable[tuple[tuple[int, float], Sequence[float]]]
+    if amplitudes_v is None:  # every leg its sector alone at the calibration's amplitude
+        drives = zip(legs, itertools.repeat((calibration.amplitude_v, 0.0)), strict=False)
+    else:
+        drives = zip(legs, amplitudes_v, strict=True)
+    for index, ((sector, length), (amplitude, next_amplitude)) in enumerate(drives, start=1):
         drive = (int(sector), float(amplitude), float(next_amplitude))
         speed = speeds.get(drive)
         if speed is None:
